@@ -1,0 +1,17 @@
+# rwip configuration: the single source of truth. params.yaml is generated from it
+# (DVC's Hydra composition); never edit params.yaml by hand.
+defaults:
+  - plant: nominal
+  - ocp: thesis
+  - sampling: thesis
+  - filter: thesis
+  - model: thesis
+  - train: thesis
+  - evaluate: thesis
+  - rig: twin
+  - tracking: mlflow
+  - parallel: local
+  - scale: thesis
+  - _self_
+  - override hydra/launcher: joblib
+key: null

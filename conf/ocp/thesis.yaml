@@ -1,0 +1,14 @@
+# Thesis OCP (§4.2.1, DESIGN.md §4.6).
+horizon: 4.0        # s
+dt: 0.01            # s, RK4 interval
+rk4_substeps: 1
+Q: [5.0e4, 5.0e4, 500.0, 100.0, 1.0e-2, 1.0e-2]
+R: [1.0e-5, 1.0e-5]
+u_max: 3.0          # A
+phidot_max: 300.0   # rad/s
+solver: ipopt_gn    # ipopt_gn | ipopt_exact | fatrop | sqp_hpipm
+tol: 1.0e-6
+max_iter: 500
+max_cpu_time: 120.0 # s per solve
+compile: true       # compile the NLP functions to a shared library
+guess: lqr          # lqr | zero

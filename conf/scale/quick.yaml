@@ -1,0 +1,23 @@
+# @package _global_
+# Minutes on two cores: smoke runs and the integration test. Counts and epochs only.
+scale_name: quick
+sampling:
+  sets:
+    nominal: {n: 80}
+    perturbed: {n: 120}
+  shard_size: 20
+filter:
+  test_size: 20
+train:
+  epochs: 3
+  jobs:
+    fnn_nominal: {nominal: 40}
+    rnn_nominal: {nominal: 40}
+    lstm_robust: {nominal: 20, perturbed: 60}
+evaluate:
+  n_test: 20
+  table_n: 20
+  mpc: {n_traj: 2}
+rig:
+  sysid: {duration: 3.0, spindown_time: 8.0}
+  trials: {n_positions: 2}

@@ -1,0 +1,13 @@
+# Imitation learning (§4.2.2-4.2.3).
+optimizer: rmsprop
+lr: 8.0e-4
+epochs: 100
+batch_size: 512
+val_fraction: 0.1
+seed: 0
+device: auto            # auto | cpu | cuda
+num_threads: 0          # 0: torch default
+jobs:
+  fnn_nominal: {arch: fnn, nominal: 4800, perturbed: 0}
+  rnn_nominal: {arch: rnn, nominal: 4800, perturbed: 0}
+  lstm_robust: {arch: lstm, nominal: 2000, perturbed: 7000}

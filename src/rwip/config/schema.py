@@ -1,0 +1,285 @@
+"""Typed schema of the whole configuration, validated at the start of every stage.
+
+A wrong key or an impossible value stops with one line naming the key and what is
+allowed (:class:`ConfigError`). Sections mirror the Hydra groups in ``conf/``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Literal, Mapping
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from rwip.plant.params import PlantParams
+
+
+class ConfigError(ValueError):
+    """A configuration value is wrong; the message names the key."""
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+def _multiple(value: float, step: float) -> bool:
+    n = round(value / step)
+    return n >= 1 and abs(n * step - value) <= 1e-9 * max(1.0, value)
+
+
+def _interval(v: list[float]) -> list[float]:
+    if len(v) != 2 or v[0] > v[1]:
+        raise ValueError(f"must be [low, high] with low <= high, got {v}")
+    return v
+
+
+# --------------------------------------------------------------------- plant
+class PlantParamsSection(_Section):
+    m_p: float = Field(gt=0, description="kg")
+    l_p: float = Field(gt=0, description="m")
+    I_p: list[list[float]] | list[float]
+    k1: float = Field(ge=0)
+    k2: float = Field(ge=0)
+    theta1_0: float = Field(ge=-0.5, le=0.5)
+    theta2_0: float = Field(ge=-0.5, le=0.5)
+    b1: float = Field(ge=0)
+    b2: float = Field(ge=0)
+    b_w1: float = Field(ge=0)
+    b_w2: float = Field(ge=0)
+    K: float = Field(gt=0)
+    I_w: float = Field(gt=0)
+    I_wt: float = Field(gt=0)
+    I_rotor: float = Field(ge=0)
+    alpha: float = Field(gt=0, lt=math.pi)
+    g: float = Field(gt=0)
+
+    @field_validator("I_p")
+    @classmethod
+    def _inertia(cls, v: Any) -> Any:
+        try:
+            PlantParams(I_p=v)
+        except ValueError as exc:
+            raise ValueError(str(exc).replace("I_p ", "")) from None
+        return v
+
+    def to_params(self) -> PlantParams:
+        return PlantParams.from_mapping(self.model_dump())
+
+
+class PlantSection(_Section):
+    source: Literal["identified", "config"] = "identified"
+    params: PlantParamsSection
+    mass_holder_height: float = Field(gt=0, description="m")
+    i_max: float = Field(gt=0, description="A")
+    wheel_speed_max: float = Field(gt=0, description="rad/s")
+
+
+# ----------------------------------------------------------------------- ocp
+class OcpSection(_Section):
+    horizon: float = Field(gt=0)
+    dt: float = Field(gt=0)
+    rk4_substeps: int = Field(ge=1, le=10)
+    Q: list[float] = Field(min_length=6, max_length=6)
+    R: list[float] = Field(min_length=2, max_length=2)
+    u_max: float = Field(gt=0)
+    phidot_max: float = Field(gt=0)
+    solver: Literal["ipopt_gn", "ipopt_exact", "fatrop", "sqp_hpipm", "opti_naive"]
+    tol: float = Field(gt=0, lt=1)
+    max_iter: int = Field(ge=1)
+    max_cpu_time: float = Field(gt=0)
+    compile: bool = True
+    guess: Literal["lqr", "zero"] = "lqr"
+
+    @model_validator(mode="after")
+    def _grid(self) -> "OcpSection":
+        if not _multiple(self.horizon, self.dt):
+            raise ValueError(f"ocp.horizon ({self.horizon}) must be a multiple of ocp.dt ({self.dt})")
+        if any(q < 0 for q in self.Q) or any(r <= 0 for r in self.R):
+            raise ValueError("ocp.Q must be >= 0 and ocp.R > 0 elementwise")
+        return self
+
+    @property
+    def n_steps(self) -> int:
+        return int(round(self.horizon / self.dt))
+
+
+# ------------------------------------------------------------------ sampling
+class PerturbationSection(_Section):
+    mass_frac: list[float]
+    spring_scale: list[float]
+    friction_scale: list[float]
+
+    _check = field_validator("mass_frac", "spring_scale", "friction_scale")(classmethod(lambda cls, v: _interval(v)))
+
+    @model_validator(mode="after")
+    def _ranges(self) -> "PerturbationSection":
+        if self.mass_frac[0] < 0 or self.spring_scale[0] < 0 or self.friction_scale[0] < 0:
+            raise ValueError("perturbation ranges must be >= 0")
+        return self
+
+
+class SampleSet(_Section):
+    n: int = Field(ge=1)
+    perturbed: bool
+
+
+class SamplingSection(_Section):
+    seed: int = Field(ge=0)
+    theta_max: float = Field(gt=0, le=math.pi / 2)
+    thetadot_max: float = Field(ge=0)
+    phidot_max: float = Field(ge=0)
+    perturbation: PerturbationSection
+    sets: dict[str, SampleSet]
+    shard_size: int = Field(ge=1)
+
+
+# -------------------------------------------------------------------- filter
+class WindowCriterion(_Section):
+    window: float = Field(gt=0, description="s")
+    theta_max: float = Field(gt=0, description="rad")
+    thetadot_max: float = Field(gt=0, description="rad/s")
+
+
+class FilterSection(_Section):
+    require_converged: bool = True
+    max_constraint_violation: float = Field(ge=0)
+    final: WindowCriterion
+    cost_outlier_mad: float | None = Field(default=None, gt=0)
+    test_size: int = Field(ge=1)
+    seed: int = Field(ge=0)
+
+
+# --------------------------------------------------------------------- model
+class FnnArch(_Section):
+    hidden: list[int] = Field(min_length=1)
+    activation: Literal["relu", "tanh", "elu"] = "relu"
+
+
+class RecurrentArch(_Section):
+    hidden: int = Field(ge=1)
+    layers: int = Field(ge=1)
+    head: list[int]
+    dropout: float = Field(ge=0, lt=1)
+    window: int = Field(ge=1)
+    with_currents: bool = False
+
+
+class ModelSection(_Section):
+    fnn: FnnArch
+    rnn: RecurrentArch
+    lstm: RecurrentArch
+
+
+# --------------------------------------------------------------------- train
+class TrainJob(_Section):
+    arch: Literal["fnn", "rnn", "lstm"]
+    nominal: int = Field(ge=0)
+    perturbed: int = Field(ge=0)
+
+
+class TrainSection(_Section):
+    optimizer: Literal["rmsprop", "adam", "sgd"] = "rmsprop"
+    lr: float = Field(gt=0, lt=1)
+    epochs: int = Field(ge=1)
+    batch_size: int = Field(ge=1)
+    val_fraction: float = Field(gt=0, lt=1)
+    seed: int = Field(ge=0)
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    num_threads: int = Field(ge=0)
+    jobs: dict[str, TrainJob]
+
+
+# ------------------------------------------------------------------ evaluate
+class SuccessCriterion(WindowCriterion):
+    blowup: float = Field(gt=0)
+
+
+class MpcSection(_Section):
+    n_traj: int = Field(ge=0)
+    horizon: float = Field(gt=0)
+    recompute_every: int = Field(ge=1)
+
+
+class EvaluateSection(_Section):
+    policies: list[str]
+    extra_policies: list[str] = []
+    sets: list[str]
+    n_test: int = Field(ge=1)
+    table_n: int = Field(ge=1)
+    success: SuccessCriterion
+    mpc: MpcSection
+
+
+# ----------------------------------------------------------------------- rig
+class SafetySection(_Section):
+    angle_limit: float = Field(gt=0, le=math.pi / 2)
+    max_late_ticks: int = Field(ge=1)
+    i_max: float = Field(gt=0)
+
+
+class RigSection(_Section):
+    """The rig: ``kind`` picks the twin or the NI DAQ; the rest is validated by
+    :mod:`rwip.rig` (its sections depend on the kind)."""
+
+    model_config = ConfigDict(extra="allow", frozen=True)
+    kind: Literal["twin", "daq"]
+    rate_hz: float = Field(gt=0, le=10000)
+    safety: SafetySection
+
+
+# ------------------------------------------------------------ tracking, dask
+class TrackingSection(_Section):
+    enabled: bool = True
+    uri: str
+    artifact_location: str
+    experiment: str = Field(min_length=1)
+
+
+class ParallelSection(_Section):
+    scheduler: str | None = None
+    n_workers: int | None = Field(default=None, ge=1)
+    threads_per_worker: int = Field(ge=1)
+
+
+class RwipConfig(_Section):
+    plant: PlantSection
+    ocp: OcpSection
+    sampling: SamplingSection
+    filter: FilterSection
+    model: ModelSection
+    train: TrainSection
+    evaluate: EvaluateSection
+    rig: RigSection
+    tracking: TrackingSection
+    parallel: ParallelSection
+    scale_name: Literal["thesis", "quick"] = "thesis"
+    key: str | None = None
+
+
+def _location(loc: tuple[Any, ...]) -> str:
+    return ".".join(str(p) for p in loc if not str(p).startswith("function-after"))
+
+
+def validate(cfg: Mapping[str, Any]) -> RwipConfig:
+    """Validate a composed configuration (plain mapping) into :class:`RwipConfig`.
+
+    Raises
+    ------
+    ConfigError
+        One line naming the first wrong key and what is allowed.
+    """
+    try:
+        return RwipConfig.model_validate(dict(cfg))
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        key = _location(err["loc"]) or "config"
+        msg = err["msg"].removeprefix("Value error, ")
+        if err["type"] == "extra_forbidden":
+            msg = "unknown key (check the spelling against conf/)"
+        elif err["type"] == "missing":
+            msg = "missing key"
+        given = err.get("input")
+        shown = "" if err["type"] == "missing" or isinstance(given, dict) or "got" in msg else f" (got {given!r})"
+        if msg.startswith(key + "."):  # a cross-field rule already names its keys
+            key, msg = msg.split(" ", 1)
+        raise ConfigError(f"config error: {key}: {msg}{shown}") from None

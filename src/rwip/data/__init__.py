@@ -1,0 +1,1 @@
+"""Trajectory storage (Parquet shards), filtering, train/test split, sequence windows."""

@@ -1,0 +1,105 @@
+"""The Policy interface (do-mpc's ``make_step`` idea) and the model-based baselines.
+
+A policy maps a batch of states to a batch of currents and carries whatever state it
+needs (an LSTM's hidden state, a window of past states, an open-loop schedule's clock)::
+
+    policy.reset(batch)          # start B independent episodes
+    u = policy.act(x)            # x: (B, 6) rad, rad/s  ->  u: (B, 2) A
+
+Evaluation, simulation and rig code call only these two methods and never branch on
+the kind of policy.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+
+import numpy as np
+import scipy.linalg
+from scipy.signal import cont2discrete
+
+
+class Policy(ABC):
+    """Base class of every controller.
+
+    Attributes
+    ----------
+    name : str
+        Label used in tables and MLflow.
+    """
+
+    name: str = "policy"
+
+    def reset(self, batch: int) -> None:
+        """Start ``batch`` independent episodes (clear any carried state)."""
+        self.batch = batch
+
+    @abstractmethod
+    def act(self, x: np.ndarray) -> np.ndarray:
+        """Currents for the current states: ``(B, 6) -> (B, 2)`` in A."""
+
+
+class ZeroPolicy(Policy):
+    """Free response: zero current."""
+
+    name = "free"
+
+    def act(self, x: np.ndarray) -> np.ndarray:
+        return np.zeros((np.atleast_2d(x).shape[0], 2))
+
+
+class LinearPolicy(Policy):
+    """State feedback ``u = -K x``, saturated at ±``i_max``.
+
+    Parameters
+    ----------
+    gain : ndarray, (2, 6)
+        Feedback gain, A per state unit.
+    i_max : float
+        Saturation, A.
+    """
+
+    def __init__(self, gain: np.ndarray, i_max: float = 3.0, name: str = "lqr") -> None:
+        self.gain = np.asarray(gain, dtype=float)
+        self.i_max = i_max
+        self.name = name
+
+    def act(self, x: np.ndarray) -> np.ndarray:
+        return np.clip(-np.atleast_2d(x) @ self.gain.T, -self.i_max, self.i_max)
+
+
+def lqr_gain(
+    a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray, dt: float | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Infinite-horizon LQR gain and Riccati solution.
+
+    Parameters
+    ----------
+    a, b : ndarray, (6, 6) and (6, 2)
+        Continuous-time linearisation.
+    q, r : ndarray, (6, 6) and (2, 2)
+        Weights (per second in continuous time; per step if ``dt`` is given they are
+        used as the discrete stage weights of ``Σ x'Qx + u'Ru``).
+    dt : float, optional
+        Discretise with a zero-order hold first (the OCP's sampled problem).
+
+    Returns
+    -------
+    K : ndarray, (2, 6)
+    P : ndarray, (6, 6)
+        Riccati solution: the optimal cost-to-go is ``x' P x``.
+    """
+    if dt is None:
+        p = scipy.linalg.solve_continuous_are(a, b, q, r)
+        return np.linalg.solve(r, b.T @ p), p
+    ad, bd, *_ = cont2discrete((a, b, np.eye(a.shape[0]), np.zeros((a.shape[0], b.shape[1]))), dt, method="zoh")
+    p = scipy.linalg.solve_discrete_are(ad, bd, q, r)
+    k = np.linalg.solve(r + bd.T @ p @ bd, bd.T @ p @ ad)
+    return k, p
+
+
+def lqr_policy(plant, q_diag, r_diag, dt: float, i_max: float = 3.0) -> LinearPolicy:
+    """Discrete LQR on the plant's linearisation at the upright origin, saturated."""
+    a, b = plant.linearize()
+    k, _ = lqr_gain(a, b, np.diag(q_diag), np.diag(r_diag), dt)
+    return LinearPolicy(k, i_max=i_max, name="lqr")

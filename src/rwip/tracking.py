@@ -1,0 +1,131 @@
+"""MLflow, in one place: every stage run is one MLflow run.
+
+The embedded default is ``sqlite:///mlflow.db`` with artifacts in ``./mlruns``
+(``conf/tracking``); ``MLFLOW_TRACKING_URI`` sends everything to a server instead.
+Runs of one ``dvc repro`` share the ``rwip.pipeline`` tag (``RWIP_PIPELINE_ID`` or
+the git commit), so the UI can show a whole pipeline together.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import logging
+import os
+import subprocess
+from pathlib import Path
+from typing import Any, Iterator, Mapping
+
+log = logging.getLogger(__name__)
+
+
+def git_commit(root: Path) -> str:
+    """Current commit of ``root`` (``unknown`` outside git)."""
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10)
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def params_hash(params: Mapping[str, Any]) -> str:
+    """Stable short hash of a parameter mapping."""
+    return hashlib.sha256(json.dumps(params, sort_keys=True, default=str).encode()).hexdigest()[:12]
+
+
+def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """``{"a": {"b": 1}} -> {"a.b": 1}``; lists become strings."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, Mapping):
+            out.update(flatten(v, key + "."))
+        else:
+            out[key] = json.dumps(v) if isinstance(v, (list, tuple)) else v
+    return out
+
+
+def tracking_uri(cfg_tracking: Any, root: Path) -> str:
+    """``MLFLOW_TRACKING_URI`` if set, else the configured URI, made absolute under root."""
+    uri = os.environ.get("MLFLOW_TRACKING_URI") or cfg_tracking.uri
+    if uri.startswith("sqlite:///") and not uri.startswith("sqlite:////"):
+        uri = "sqlite:///" + str((root / uri.removeprefix("sqlite:///")).resolve())
+    return uri
+
+
+class Tracker:
+    """One MLflow run; a no-op when ``tracking.enabled`` is false.
+
+    Use as ``with Tracker.start(cfg, stage, key, root, params) as tr: tr.log_metrics(...)``.
+    """
+
+    def __init__(self, mlflow_module: Any | None) -> None:
+        self.mlflow = mlflow_module
+
+    @property
+    def active(self) -> bool:
+        return self.mlflow is not None
+
+    @classmethod
+    @contextlib.contextmanager
+    def start(
+        cls, cfg: Any, stage: str, key: str | None, root: Path, params: Mapping[str, Any]
+    ) -> Iterator["Tracker"]:
+        if not cfg.tracking.enabled:
+            yield cls(None)
+            return
+        import mlflow
+
+        uri = tracking_uri(cfg.tracking, root)
+        mlflow.set_tracking_uri(uri)
+        exp = mlflow.get_experiment_by_name(cfg.tracking.experiment)
+        if exp is None:
+            artifacts = None
+            if not os.environ.get("MLFLOW_TRACKING_URI") and uri.startswith("sqlite"):
+                artifacts = (root / cfg.tracking.artifact_location).resolve().as_uri()
+            mlflow.create_experiment(cfg.tracking.experiment, artifact_location=artifacts)
+        mlflow.set_experiment(cfg.tracking.experiment)
+        commit = git_commit(root)
+        name = f"{stage}@{key}" if key else stage
+        tags = {
+            "rwip.stage": stage,
+            "rwip.key": key or "",
+            "rwip.git_commit": commit,
+            "rwip.params_hash": params_hash(params),
+            "rwip.pipeline": os.environ.get("RWIP_PIPELINE_ID", commit),
+            "rwip.scale": str(getattr(cfg, "scale_name", "")),
+        }
+        with mlflow.start_run(run_name=name, tags=tags):
+            flat = flatten(params)
+            items = list(flat.items())
+            for i in range(0, len(items), 100):  # MLflow caps a batch at 100 params
+                mlflow.log_params(dict(items[i : i + 100]))
+            yield cls(mlflow)
+
+    def log_metrics(self, metrics: Mapping[str, Any], step: int | None = None) -> None:
+        if not self.active:
+            return
+        numeric = {k: float(v) for k, v in flatten(metrics).items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+        if numeric:
+            self.mlflow.log_metrics(numeric, step=step)
+
+    def log_artifact(self, path: Path, artifact_path: str | None = None) -> None:
+        if self.active and Path(path).exists():
+            if Path(path).is_dir():
+                self.mlflow.log_artifacts(str(path), artifact_path)
+            else:
+                self.mlflow.log_artifact(str(path), artifact_path)
+
+    def log_torch_model(self, model: Any, name: str, input_example: Any) -> None:
+        """Log a PyTorch model with signature and input example, registered as ``name``."""
+        if not self.active:
+            return
+        import mlflow.pytorch
+        from mlflow.models import infer_signature
+
+        with_out = model(__import__("torch").as_tensor(input_example)).detach().numpy()
+        signature = infer_signature(input_example, with_out)
+        mlflow.pytorch.log_model(
+            model, name="model", signature=signature, input_example=input_example, registered_model_name=name
+        )
