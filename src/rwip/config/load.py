@@ -51,7 +51,3 @@ def load_plant_params(cfg: RwipConfig, paths: Paths | None = None) -> PlantParam
     return PlantParams.from_mapping(data["params"] if "params" in data else data)
 
 
-if __name__ == "__main__":  # python -m rwip.config.load [overrides...] > params.yaml
-    import sys
-
-    print(yaml.safe_dump(compose_dict(sys.argv[1:]), sort_keys=False), end="")

@@ -72,6 +72,8 @@ class Derivation:
         f(x, u, p), (6,).
     T, V : casadi.SX
         Kinetic and potential energy, J (scalars).
+    r_com : casadi.SX
+        Centre of mass in the base frame, (3,), m.
     """
 
     x: ca.SX
@@ -84,6 +86,7 @@ class Derivation:
     xdot: ca.SX
     T: ca.SX
     V: ca.SX
+    r_com: ca.SX
 
 
 @functools.lru_cache(maxsize=1)
@@ -149,7 +152,7 @@ def derivation() -> Derivation:
         x=x, u=u, p=p,
         M=sub(mass), C=sub(coriolis), G=sub(gravity), tau=tau,
         xdot=sub(xdot),
-        T=sub(kinetic), V=sub(potential),
+        T=sub(kinetic), V=sub(potential), r_com=r_com,
     )
 
 
@@ -182,11 +185,11 @@ def rk4_function(substeps: int = 1) -> ca.Function:
 
 
 def terms_function() -> ca.Function:
-    """``Function('terms', [x, u, p], [M, C, G, tau, T, V])`` for analysis and tests."""
+    """``Function('terms', [x, u, p], [M, C, G, tau, T, V, r_com])`` for analysis and tests."""
     d = derivation()
     return ca.Function(
-        "rwip_terms", [d.x, d.u, d.p], [ca.densify(e) for e in (d.M, d.C, d.G, d.tau, d.T, d.V)],
-        ["x", "u", "p"], ["M", "C", "G", "tau", "T", "V"],
+        "rwip_terms", [d.x, d.u, d.p], [ca.densify(e) for e in (d.M, d.C, d.G, d.tau, d.T, d.V, d.r_com)],
+        ["x", "u", "p"], ["M", "C", "G", "tau", "T", "V", "r_com"],
     )
 
 

@@ -88,13 +88,17 @@ class Plant:
         return out[0] if single else out
 
     def terms(self, x: np.ndarray, u: np.ndarray | None = None, params=None) -> dict[str, np.ndarray]:
-        """M (B, 4, 4), C (B, 4), G (B, 4), tau (B, 4), T (B,), V (B,) at the given states."""
+        """Model terms at the given states.
+
+        Returns M (B, 4, 4), C (B, 4), G (B, 4), tau (B, 4) in SI units, T and V (B,)
+        in J, and r_com (B, 3), the centre of mass in the base frame (m).
+        """
         xs, single = _rows(x, 6, "x")
         us = np.zeros((xs.shape[0], 2)) if u is None else _rows(np.broadcast_to(u, (xs.shape[0], 2)), 2, "u")[0]
-        m, c, g, tau, t, v = _batch("terms")(xs, us, self.param_matrix(xs.shape[0], params))
+        m, c, g, tau, t, v, r = _batch("terms")(xs, us, self.param_matrix(xs.shape[0], params))
         out = {
             "M": m.reshape(-1, 4, 4).transpose(0, 2, 1), "C": c, "G": g, "tau": tau,
-            "T": t[:, 0], "V": v[:, 0],
+            "T": t[:, 0], "V": v[:, 0], "r_com": r,
         }
         return {k: v[0] for k, v in out.items()} if single else out
 

@@ -1,0 +1,214 @@
+plant:
+  source: identified
+  params:
+    m_p: 1.49
+    l_p: 0.31
+    I_p:
+    - - 0.19
+      - 0.0
+      - 0.0
+    - - 0.0
+      - 0.19
+      - 0.0
+    - - 0.0
+      - 0.0
+      - 0.01
+    k1: 12.5
+    k2: 6.9
+    theta1_0: 0.0
+    theta2_0: 0.0
+    b1: 0.09
+    b2: 0.12
+    b_w1: 0.000111
+    b_w2: 9.4e-05
+    K: 0.13
+    I_w: 0.000753
+    I_wt: 0.000395
+    I_rotor: 1.81e-05
+    alpha: 1.5707963267948966
+    g: 9.81
+  mass_holder_height: 0.31
+  i_max: 3.0
+  wheel_speed_max: 300.0
+ocp:
+  horizon: 4.0
+  dt: 0.01
+  rk4_substeps: 1
+  Q:
+  - 50000.0
+  - 50000.0
+  - 500.0
+  - 100.0
+  - 0.01
+  - 0.01
+  R:
+  - 1.0e-05
+  - 1.0e-05
+  u_max: 3.0
+  phidot_max: 300.0
+  solver: ipopt_gn
+  tol: 1.0e-06
+  max_iter: 500
+  max_cpu_time: 120.0
+  compile: true
+  guess: lqr
+sampling:
+  seed: 20240601
+  theta_max: 0.7853981633974483
+  thetadot_max: 5.0
+  phidot_max: 300.0
+  perturbation:
+    mass_frac:
+    - 0.0
+    - 0.3
+    spring_scale:
+    - 0.8
+    - 1.0
+    friction_scale:
+    - 0.8
+    - 1.2
+  sets:
+    nominal:
+      n: 8000
+      perturbed: false
+    perturbed:
+      n: 15000
+      perturbed: true
+  shard_size: 100
+filter:
+  require_converged: true
+  max_constraint_violation: 0.0001
+  final:
+    window: 0.5
+    theta_max: 0.035
+    thetadot_max: 0.1
+  cost_outlier_mad: 10.0
+  test_size: 500
+  seed: 7
+model:
+  fnn:
+    hidden:
+    - 128
+    - 128
+    - 128
+    activation: relu
+  rnn:
+    hidden: 128
+    layers: 2
+    head:
+    - 128
+    - 128
+    dropout: 0.0
+    window: 10
+  lstm:
+    hidden: 128
+    layers: 2
+    head:
+    - 128
+    - 128
+    dropout: 0.25
+    window: 10
+    with_currents: false
+train:
+  optimizer: rmsprop
+  lr: 0.0008
+  epochs: 100
+  batch_size: 512
+  val_fraction: 0.1
+  seed: 0
+  device: auto
+  num_threads: 0
+  jobs:
+    fnn_nominal:
+      arch: fnn
+      nominal: 4800
+      perturbed: 0
+    rnn_nominal:
+      arch: rnn
+      nominal: 4800
+      perturbed: 0
+    lstm_robust:
+      arch: lstm
+      nominal: 2000
+      perturbed: 7000
+evaluate:
+  policies:
+  - free
+  - lqr
+  - ocp_replay
+  - mpc
+  - fnn_nominal
+  - rnn_nominal
+  - lstm_robust
+  extra_policies: []
+  sets:
+  - nominal
+  - perturbed
+  n_test: 500
+  table_n: 100
+  success:
+    window: 0.5
+    theta_max: 0.035
+    thetadot_max: 0.1
+    blowup: 100.0
+  mpc:
+    n_traj: 20
+    horizon: 1.0
+    recompute_every: 1
+rig:
+  kind: twin
+  rate_hz: 100.0
+  safety:
+    angle_limit: 0.8
+    max_late_ticks: 5
+    i_max: 3.0
+  twin:
+    seed: 11
+    truth:
+      k1: 12.9
+      k2: 6.6
+      b1: 0.085
+      b2: 0.125
+      b_w1: 0.00012
+      b_w2: 9.0e-05
+      theta1_0: 0.01
+      theta2_0: -0.015
+    encoder_ppr: 2048
+    gyro_noise: 0.01
+    gyro_bias:
+    - 0.02
+    - -0.015
+    adc_bits: 16
+    adc_range: 10.0
+    delay_steps: 1
+    weight_mass: 0.05
+  sysid:
+    displacement: 0.15
+    duration: 6.0
+    pulse_current: 1.0
+    pulse_time: 0.5
+    spindown_time: 20.0
+  trials:
+    masses_g:
+    - 0
+    - 100
+    - 200
+    - 300
+    n_positions: 10
+    policies:
+    - fnn_nominal
+    - lstm_robust
+    duration: 4.0
+    theta_max: 0.3
+    seed: 5
+tracking:
+  enabled: true
+  uri: sqlite:///mlflow.db
+  artifact_location: mlruns
+  experiment: rwip
+parallel:
+  scheduler: null
+  n_workers: null
+  threads_per_worker: 1
+scale_name: thesis
+key: null

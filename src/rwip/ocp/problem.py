@@ -1,0 +1,143 @@
+"""The optimal control problem, described apart from any solver (thesis §4.2.1).
+
+Discrete problem on the grid ``t_k = k·dt``, ``k = 0..N`` (``N = horizon / dt``)::
+
+    min_{x_1..x_N, u_0..u_{N-1}}  J = dt · ( Σ_{k=0}^{N-1} (x_k'Qx_k + u_k'Ru_k) + x_N'Qx_N )
+    s.t.  x_0 = x0                                  (solver parameter)
+          x_{k+1} = F(x_k, u_k, p)                  (RK4 of the plant, ``substeps`` per dt)
+          |u_k| ≤ u_max,  |φ̇_{n,k}| ≤ φ̇_max        (k ≥ 1 for the states)
+
+``J`` is :func:`rwip.ocp.cost.trajectory_cost` (the same function scores every
+policy), ``F`` is :meth:`rwip.plant.Plant.casadi_rk4` and ``p`` the plant parameter
+vector (a second solver parameter), so one solver serves every plant.
+
+Thesis erratum (DESIGN.md §4.3): eq 4.4 integrates ``l(x, u)``; the constraint is of
+course the dynamics ``f(x, u)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from rwip.config.schema import ConfigError
+
+
+def _validated_grid(horizon: float, dt: float) -> int:
+    if not dt > 0:
+        raise ConfigError(f"config error: ocp.dt: must be > 0 (got {dt!r})")
+    if not horizon > 0:
+        raise ConfigError(f"config error: ocp.horizon: must be > 0 (got {horizon!r})")
+    n = int(round(horizon / dt))
+    if n < 1 or abs(n * dt - horizon) > 1e-9 * max(1.0, horizon):
+        raise ConfigError(f"config error: ocp.horizon: ({horizon}) must be a multiple of ocp.dt ({dt})")
+    return n
+
+
+@dataclass(frozen=True)
+class OcpProblem:
+    """The OCP: horizon, grid, weights and bounds.
+
+    Parameters
+    ----------
+    horizon : float
+        Prediction horizon T, s (thesis: 4 s; an MPC uses a shorter one).
+    dt : float
+        Control interval and RK4 step, s (thesis: 10 ms).
+    Q : sequence of float, (6,)
+        Diagonal state weights, per state unit squared.
+    R : sequence of float, (2,)
+        Diagonal input weights, 1/A².
+    u_max : float
+        Current bound |i_n| ≤ u_max, A.
+    phidot_max : float
+        Wheel speed bound |φ̇_n| ≤ phidot_max, rad/s.
+    substeps : int
+        RK4 steps per control interval.
+
+    Attributes
+    ----------
+    n_steps : int
+        N = horizon / dt.
+    """
+
+    horizon: float = 4.0
+    dt: float = 0.01
+    Q: tuple[float, ...] = (5.0e4, 5.0e4, 500.0, 100.0, 1.0e-2, 1.0e-2)
+    R: tuple[float, ...] = (1.0e-5, 1.0e-5)
+    u_max: float = 3.0
+    phidot_max: float = 300.0
+    substeps: int = 1
+    n_steps: int = field(init=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "Q", tuple(float(v) for v in self.Q))
+        object.__setattr__(self, "R", tuple(float(v) for v in self.R))
+        object.__setattr__(self, "n_steps", _validated_grid(float(self.horizon), float(self.dt)))
+        if len(self.Q) != 6 or any(q < 0 for q in self.Q):
+            raise ConfigError(f"config error: ocp.Q: must be 6 weights >= 0 (got {list(self.Q)})")
+        if len(self.R) != 2 or any(r <= 0 for r in self.R):
+            raise ConfigError(f"config error: ocp.R: must be 2 weights > 0 (got {list(self.R)})")
+        if not self.u_max > 0:
+            raise ConfigError(f"config error: ocp.u_max: must be > 0 (got {self.u_max!r})")
+        if not self.phidot_max > 0:
+            raise ConfigError(f"config error: ocp.phidot_max: must be > 0 (got {self.phidot_max!r})")
+        if not (isinstance(self.substeps, (int, np.integer)) and self.substeps >= 1):
+            raise ConfigError(f"config error: ocp.rk4_substeps: must be an integer >= 1 (got {self.substeps!r})")
+
+    @classmethod
+    def from_config(cls, ocp: Any, **overrides: Any) -> "OcpProblem":
+        """Build from the ``ocp`` section (:class:`rwip.config.schema.OcpSection`).
+
+        ``overrides`` replace fields, e.g. ``horizon=1.0`` for an MPC.
+        """
+        kwargs = dict(
+            horizon=ocp.horizon, dt=ocp.dt, Q=tuple(ocp.Q), R=tuple(ocp.R),
+            u_max=ocp.u_max, phidot_max=ocp.phidot_max, substeps=ocp.rk4_substeps,
+        )
+        kwargs.update(overrides)
+        return cls(**kwargs)
+
+    # ------------------------------------------------------------------ helpers
+    @property
+    def q_diag(self) -> np.ndarray:
+        """Q diagonal, (6,)."""
+        return np.asarray(self.Q)
+
+    @property
+    def r_diag(self) -> np.ndarray:
+        """R diagonal, (2,)."""
+        return np.asarray(self.R)
+
+    @property
+    def t(self) -> np.ndarray:
+        """Grid times t_0..t_N, (N + 1,), s."""
+        return np.arange(self.n_steps + 1) * self.dt
+
+    def x_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper state bounds, each (6,) (±inf where unbounded)."""
+        ub = np.array([np.inf, np.inf, np.inf, np.inf, self.phidot_max, self.phidot_max])
+        return -ub, ub
+
+    def u_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper current bounds, each (2,), A."""
+        ub = np.full(2, self.u_max)
+        return -ub, ub
+
+    def bound_violation(self, x: np.ndarray, u: np.ndarray) -> float:
+        """Largest bound violation of a trajectory (≥ 0), in the bounds' units.
+
+        ``x`` (N + 1, 6) — the initial state is excluded (it is given, not chosen) —
+        and ``u`` (N, 2).
+        """
+        x = np.asarray(x, float)
+        u = np.asarray(u, float)
+        vx = np.abs(x[1:, 4:6]).max(initial=0.0) - self.phidot_max
+        vu = np.abs(u).max(initial=0.0) - self.u_max
+        return float(max(vx, vu, 0.0))
+
+    def key(self) -> tuple:
+        """Hashable identity of the problem (what a compiled solver depends on)."""
+        return (round(self.horizon, 12), round(self.dt, 12), self.Q, self.R, self.u_max, self.phidot_max, self.substeps)
