@@ -2,8 +2,9 @@
 
 The embedded default is ``sqlite:///mlflow.db`` with artifacts in ``./mlruns``
 (``conf/tracking``); ``MLFLOW_TRACKING_URI`` sends everything to a server instead.
-Runs of one ``dvc repro`` share the ``rwip.pipeline`` tag (``RWIP_PIPELINE_ID`` or
-the git commit), so the UI can show a whole pipeline together.
+Runs of one ``dvc repro`` share the ``rwip.pipeline`` tag — the git commit plus the
+hash of the whole composed configuration, or ``RWIP_PIPELINE_ID`` when set — so the
+UI groups a whole pipeline run (search ``tags.rwip.pipeline = '…'``).
 """
 
 from __future__ import annotations
@@ -93,7 +94,8 @@ class Tracker:
             "rwip.key": key or "",
             "rwip.git_commit": commit,
             "rwip.params_hash": params_hash(params),
-            "rwip.pipeline": os.environ.get("RWIP_PIPELINE_ID", commit),
+            "rwip.pipeline": os.environ.get("RWIP_PIPELINE_ID")
+            or f"{commit[:10]}-{params_hash({k: v for k, v in params.items() if k != 'key'})}",
             "rwip.scale": str(getattr(cfg, "scale_name", "")),
         }
         with mlflow.start_run(run_name=name, tags=tags):
