@@ -113,11 +113,11 @@ train:
   optimizer: rmsprop
   lr: 0.0008
   epochs: 100
-  batch_size: 512
+  batch_size: 2048
   val_fraction: 0.1
   seed: 0
   device: auto
-  num_threads: 0
+  num_threads: 1
   jobs:
     fnn_nominal:
       arch: fnn
@@ -155,6 +155,13 @@ evaluate:
     n_traj: 20
     horizon: 1.0
     recompute_every: 1
+  roles:
+    nominal_nn: fnn_nominal
+    rnn_nn: rnn_nominal
+    robust_nn: lstm_robust
+  response_traj: 0
+  backend: onnx
+  torch_threads: 1
 rig:
   kind: twin
   rate_hz: 100.0
@@ -162,6 +169,18 @@ rig:
     angle_limit: 0.8
     max_late_ticks: 5
     i_max: 3.0
+  sensors:
+    encoder_ppr: 2048
+    gyro_v_per_rad_s: 0.063
+    gyro_zero_v:
+    - 1.5
+    - 1.5
+    ai_range: 5.0
+    ao_v_per_a: 2.0
+    ao_offset_v: 0.0
+    ao_range: 10.0
+    wheel_speed_tau: 0.02
+    gyro_zero_samples: 50
   twin:
     seed: 11
     truth:
@@ -171,23 +190,25 @@ rig:
       b2: 0.125
       b_w1: 0.00012
       b_w2: 9.0e-05
-      theta1_0: 0.01
-      theta2_0: -0.015
-    encoder_ppr: 2048
+      theta1_0: 0.004
+      theta2_0: -0.007
     gyro_noise: 0.01
     gyro_bias:
     - 0.02
     - -0.015
     adc_bits: 16
-    adc_range: 10.0
     delay_steps: 1
+    substeps: 2
     weight_mass: 0.05
+    weight_radius: 0.015
+    weight_thickness: 0.009
   sysid:
     displacement: 0.15
     duration: 6.0
     pulse_current: 1.0
     pulse_time: 0.5
     spindown_time: 20.0
+    spindown_min_speed: 2.0
   trials:
     masses_g:
     - 0
@@ -201,6 +222,7 @@ rig:
     duration: 4.0
     theta_max: 0.3
     seed: 5
+  operator: false
 tracking:
   enabled: true
   uri: sqlite:///mlflow.db

@@ -83,7 +83,7 @@ class OcpSection(_Section):
     R: list[float] = Field(min_length=2, max_length=2)
     u_max: float = Field(gt=0)
     phidot_max: float = Field(gt=0)
-    solver: Literal["ipopt_gn", "ipopt_exact", "fatrop", "sqp_hpipm", "opti_naive"]
+    solver: Literal["ipopt_gn", "ipopt_exact", "opti_naive"]  # rwip.ocp.solver.SOLVERS
     tol: float = Field(gt=0, lt=1)
     max_iter: int = Field(ge=1)
     max_cpu_time: float = Field(gt=0)
@@ -173,8 +173,14 @@ class ModelSection(_Section):
 # --------------------------------------------------------------------- train
 class TrainJob(_Section):
     arch: Literal["fnn", "rnn", "lstm"]
-    nominal: int = Field(ge=0)
-    perturbed: int = Field(ge=0)
+    nominal: int = Field(ge=0, description="first n trajectories of data/clean/nominal/train.parquet")
+    perturbed: int = Field(ge=0, description="first n trajectories of data/clean/perturbed/train.parquet")
+
+    @model_validator(mode="after")
+    def _enough(self) -> "TrainJob":
+        if self.nominal + self.perturbed < 2:
+            raise ValueError("nominal + perturbed must be >= 2 (train and validation are split by trajectory)")
+        return self
 
 
 class TrainSection(_Section):
@@ -185,8 +191,8 @@ class TrainSection(_Section):
     val_fraction: float = Field(gt=0, lt=1)
     seed: int = Field(ge=0)
     device: Literal["auto", "cpu", "cuda"] = "auto"
-    num_threads: int = Field(ge=0)
-    jobs: dict[str, TrainJob]
+    num_threads: int = Field(ge=0, description="torch CPU threads; 0: torch's default")
+    jobs: dict[str, TrainJob] = Field(min_length=1)
 
 
 # ------------------------------------------------------------------ evaluate
@@ -195,19 +201,44 @@ class SuccessCriterion(WindowCriterion):
 
 
 class MpcSection(_Section):
-    n_traj: int = Field(ge=0)
-    horizon: float = Field(gt=0)
-    recompute_every: int = Field(ge=1)
+    n_traj: int = Field(ge=0, description="trajectories of each set run under MPC (first ones)")
+    horizon: float = Field(gt=0, description="s, prediction horizon (multiple of ocp.dt)")
+    recompute_every: int = Field(ge=1, description="steps between re-solves (in between: the plan)")
+
+
+class EvaluateRoles(_Section):
+    """Which evaluated policy plays which part in the thesis's tables and figures."""
+
+    nominal_nn: str = Field(min_length=1, description="Table 4.2/4.4, Figs 4-3..4-6, 4-8")
+    rnn_nn: str = Field(min_length=1, description="Table 4.3")
+    robust_nn: str = Field(min_length=1, description="Table 4.4, Figs 4-5, 4-7, 4-9")
 
 
 class EvaluateSection(_Section):
-    policies: list[str]
+    policies: list[str] = Field(min_length=1)
     extra_policies: list[str] = []
-    sets: list[str]
+    sets: list[str] = Field(min_length=1)
     n_test: int = Field(ge=1)
     table_n: int = Field(ge=1)
     success: SuccessCriterion
     mpc: MpcSection
+    roles: EvaluateRoles
+    response_traj: int = Field(ge=0, description="index of the nominal test trajectory of Figs 4-3/4-4")
+    backend: Literal["onnx", "torchscript", "torch"] = Field(description="runtime of trained model folders")
+    torch_threads: int = Field(ge=0, description="torch intra-op threads while evaluating (0: torch's default)")
+
+    @model_validator(mode="after")
+    def _consistent(self) -> "EvaluateSection":
+        for key in ("policies", "sets", "extra_policies"):
+            values = getattr(self, key)
+            dup = sorted({v for v in values if values.count(v) > 1})
+            if dup:
+                raise ValueError(f"evaluate.{key}: duplicate entries {dup}")
+        if self.table_n > self.n_test:
+            raise ValueError(f"evaluate.table_n ({self.table_n}) must be <= evaluate.n_test ({self.n_test})")
+        if self.response_traj >= self.n_test:
+            raise ValueError(f"evaluate.response_traj ({self.response_traj}) must be < evaluate.n_test ({self.n_test})")
+        return self
 
 
 # ----------------------------------------------------------------------- rig
@@ -256,7 +287,7 @@ class RwipConfig(_Section):
     key: str | None = None
 
 
-def _location(loc: tuple[Any, ...]) -> str:
+def location(loc: tuple[Any, ...]) -> str:
     return ".".join(str(p) for p in loc if not str(p).startswith("function-after"))
 
 
@@ -269,10 +300,10 @@ def validate(cfg: Mapping[str, Any]) -> RwipConfig:
         One line naming the first wrong key and what is allowed.
     """
     try:
-        return RwipConfig.model_validate(dict(cfg))
+        validated = RwipConfig.model_validate(dict(cfg))
     except ValidationError as exc:
         err = exc.errors()[0]
-        key = _location(err["loc"]) or "config"
+        key = location(err["loc"]) or "config"
         msg = err["msg"].removeprefix("Value error, ")
         if err["type"] == "extra_forbidden":
             msg = "unknown key (check the spelling against conf/)"
@@ -283,3 +314,9 @@ def validate(cfg: Mapping[str, Any]) -> RwipConfig:
         if msg.startswith(key + "."):  # a cross-field rule already names its keys
             key, msg = msg.split(" ", 1)
         raise ConfigError(f"config error: {key}: {msg}{shown}") from None
+    # The rig's sections depend on its kind; rwip.rig validates them (all stages, so a
+    # typo under rig.* is caught before hours of OCP solving, not at the rig stage).
+    from rwip.rig.config import rig_config
+
+    rig_config(validated)
+    return validated

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from rwip.config.schema import ConfigError, RwipConfig, validate
+from rwip.data.trajectories import DataError
 from rwip.paths import Paths, project_root
 from rwip.tracking import Tracker
 
@@ -108,7 +109,8 @@ def launch(
             paths = Paths(read_root=root, write_root=Path(HydraConfig.get().runtime.output_dir))
         try:
             execute(stage, run, raw, paths, metrics_dir)
-        except ConfigError as exc:
+        except (ConfigError, DataError) as exc:
+            # One line naming the key or file; finished outputs stay where they are.
             print(str(exc), file=sys.stderr)
             raise SystemExit(2) from None
 

@@ -1,0 +1,232 @@
+"""One run on a rig — a trial or an identification record — and its log.
+
+:func:`run_episode` is the only control loop in rwip's rig code: every tick it reads
+the (safe) rig, estimates the state, asks the policy and writes the current. Whatever
+ends the run — its last tick, a safety stop, an exception inside the policy, Ctrl-C —
+the current is zeroed within the tick and the log is written, with the reason.
+
+Log file: Parquet (written atomically), one row per tick ``k = 0 … N``:
+
+``k, t`` · estimated state ``theta1 … phi2_dot`` (rad, rad/s) · written currents
+``i1, i2`` (A, after the clamp; NaN on the final row) · policy output ``i1_cmd, i2_cmd`` ·
+raw signals ``enc_theta1, enc_theta2, enc_phi1, enc_phi2`` (rad), ``gyro_x_v,
+gyro_y_v`` (V), ``late`` · the twin's true state ``true_theta1 … true_phi2_dot`` (NaN on
+hardware). The run's metadata (reason, tick of the stop, mass, initial position,
+policy, config fingerprint …) is JSON in the Parquet key-value metadata ``rwip``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from rwip.data.trajectories import DataError
+from rwip.plant.model import INPUT_NAMES, STATE_NAMES
+from rwip.policies.base import Policy
+from rwip.rig.base import ENCODER_NAMES, Measurement, StateEstimator
+from rwip.rig.safety import SafeRig, SafetyStop
+
+log = logging.getLogger(__name__)
+
+RAW_COLUMNS = tuple(f"enc_{n}" for n in ENCODER_NAMES) + ("gyro_x_v", "gyro_y_v", "late")
+TRUE_COLUMNS = tuple(f"true_{n}" for n in STATE_NAMES)
+CMD_COLUMNS = tuple(f"{n}_cmd" for n in INPUT_NAMES)
+LOG_COLUMNS = ("k", "t", *STATE_NAMES, *INPUT_NAMES, *CMD_COLUMNS, *RAW_COLUMNS, *TRUE_COLUMNS)
+
+#: Reasons after which a run counts as finished (a resumed stage does not redo it).
+FINAL_REASONS = ("completed", "angle_limit", "nan_sensor", "nan_command", "late_ticks", "policy_error")
+
+
+class DataFileError(DataError):
+    """A rig log is missing or malformed; the message names the file (and column)."""
+
+
+@dataclass
+class EpisodeLog:
+    """What happened in one run.
+
+    Attributes
+    ----------
+    frame : DataFrame
+        One row per tick, columns :data:`LOG_COLUMNS`.
+    meta : dict
+        Metadata; ``reason`` is ``completed`` or why the run stopped, ``stop_tick``
+        the tick of the stop (None when completed).
+    """
+
+    frame: pd.DataFrame
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def reason(self) -> str:
+        return str(self.meta.get("reason"))
+
+    @property
+    def completed(self) -> bool:
+        return self.reason == "completed"
+
+    def states(self) -> np.ndarray:
+        """Estimated states ``(N + 1, 6)``."""
+        return self.frame[list(STATE_NAMES)].to_numpy(float)
+
+    def currents(self) -> np.ndarray:
+        """Written currents ``(N, 2)`` A (the final row has none)."""
+        return self.frame[list(INPUT_NAMES)].to_numpy(float)[:-1]
+
+
+def _row(k: int, m: Measurement | None, x: np.ndarray, u_out: np.ndarray, u_cmd: np.ndarray, period: float) -> list[float]:
+    if m is None:
+        raw = [np.nan] * 7
+        true = [np.nan] * 6
+    else:
+        raw = [*m.encoders.tolist(), *m.gyro_v.tolist(), float(m.late)]
+        true = m.true_state.tolist() if m.true_state is not None else [np.nan] * 6
+    return [k, k * period, *np.asarray(x, float).tolist(), *u_out.tolist(), *u_cmd.tolist(), *raw, *true]
+
+
+def run_episode(
+    rig: SafeRig,
+    estimator: StateEstimator,
+    policy: Policy,
+    n_ticks: int,
+    meta: dict[str, Any] | None = None,
+    path: Path | None = None,
+) -> EpisodeLog:
+    """Run ``policy`` on ``rig`` for ``n_ticks`` control periods and log it.
+
+    The rig must already be placed (:meth:`SafeRig.place`). Tick k: read, estimate
+    ``x_k``, ``u_k = policy.act(x_k)``, write ``u_k``; after the last write one more read
+    gives ``x_N``, so the log has ``N + 1`` states and ``N`` currents, as
+    :func:`rwip.ocp.cost.trajectory_cost` wants.
+
+    Parameters
+    ----------
+    rig : SafeRig
+        The protected rig.
+    estimator : StateEstimator
+        Reset here, then updated every tick.
+    policy : Policy
+        ``reset(1)`` here, then ``act((1, 6)) -> (1, 2)`` every tick.
+    n_ticks : int
+        Control periods N.
+    meta : dict, optional
+        Extra metadata stored with the log.
+    path : Path, optional
+        Where the log is written (atomically) when the run ends, however it ends.
+
+    Returns
+    -------
+    EpisodeLog
+        ``meta["reason"]``: ``completed``, a :class:`SafetyStop` reason or
+        ``policy_error``.
+
+    Raises
+    ------
+    KeyboardInterrupt
+        Re-raised after zeroing the current and writing the log with reason
+        ``interrupted`` (Ctrl-C, SIGTERM).
+    Exception
+        A failure of the rig itself, re-raised after zeroing and writing the log with
+        reason ``rig_error``.
+    """
+    meta = dict(meta or {})
+    rows: list[list[float]] = []
+    nan2 = np.full(2, np.nan)
+    estimator.reset()
+    policy.reset(1)
+    reason, stop_tick, detail = "completed", None, ""
+    interrupted: BaseException | None = None  # re-raised once the log is written
+    try:
+        for k in range(n_ticks + 1):
+            m = rig.read()
+            x = estimator.update(m)
+            if k == n_ticks:
+                rows.append(_row(k, m, x, nan2, nan2, rig.period))
+                break
+            try:
+                u_cmd = np.asarray(policy.act(x[None]), float).reshape(-1)
+            except Exception as exc:  # a broken policy must not leave current on
+                rig.zero()
+                rows.append(_row(k, m, x, np.zeros(2), nan2, rig.period))
+                reason, stop_tick, detail = "policy_error", k, f"{type(exc).__name__}: {exc}"
+                log.warning("policy raised at tick %d: %s", k, detail)
+                break
+            try:
+                u_out = rig.write(u_cmd)
+            except SafetyStop:
+                rows.append(_row(k, m, x, np.zeros(2), u_cmd if u_cmd.shape == (2,) else nan2, rig.period))
+                raise
+            rows.append(_row(k, m, x, u_out, u_cmd, rig.period))
+    except SafetyStop as stop:
+        reason, stop_tick, detail = stop.reason, stop.tick, stop.detail
+        if not rows or rows[-1][0] != stop.tick:
+            m = rig.last_measurement if rig.last_measurement is not None and rig.last_measurement.tick == stop.tick else None
+            rows.append(_row(stop.tick, m, np.full(6, np.nan), np.zeros(2), nan2, rig.period))
+    except KeyboardInterrupt as exc:
+        rig.zero()
+        reason, stop_tick, detail = "interrupted", rig.tick, type(exc).__name__
+        interrupted = exc
+    except Exception as exc:  # the rig itself failed (driver error, lost device)
+        try:
+            rig.zero()
+        except Exception:
+            log.exception("zeroing the current after a rig error failed")
+        reason, stop_tick, detail = "rig_error", rig.tick, f"{type(exc).__name__}: {exc}"
+        interrupted = exc
+    finally:
+        meta.update(reason=reason, stop_tick=stop_tick, detail=detail, n_ticks=n_ticks, period=rig.period)
+        frame = pd.DataFrame(rows, columns=list(LOG_COLUMNS))
+        frame["k"] = frame["k"].astype(np.int64)
+        result = EpisodeLog(frame, meta)
+        if path is not None:
+            write_episode(result, path)
+    if interrupted is not None:
+        raise interrupted
+    return result
+
+
+def write_episode(ep: EpisodeLog, path: Path) -> None:
+    """Write a log atomically (temporary file, then rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    table = pa.Table.from_pandas(ep.frame, preserve_index=False)
+    table = table.replace_schema_metadata({**(table.schema.metadata or {}), b"rwip": json.dumps(ep.meta, default=float).encode()})
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    pq.write_table(table, tmp)
+    os.replace(tmp, path)
+
+
+def read_episode(path: Path, required: tuple[str, ...] = LOG_COLUMNS) -> EpisodeLog:
+    """Read a log written by :func:`write_episode`.
+
+    Raises
+    ------
+    DataFileError
+        Naming the file when it is missing, unreadable, or lacks a column.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise DataFileError(f"rig log not found: {path}")
+    try:
+        table = pq.read_table(path)
+    except (pa.ArrowInvalid, OSError) as exc:
+        raise DataFileError(f"cannot read rig log {path}: {exc}") from None
+    missing = [c for c in required if c not in table.column_names]
+    if missing:
+        raise DataFileError(f"{path}: missing column(s) {', '.join(missing)}")
+    raw = (table.schema.metadata or {}).get(b"rwip")
+    if raw is None:
+        raise DataFileError(f"{path}: no rwip metadata (not written by rwip.rig)")
+    return EpisodeLog(table.to_pandas(), json.loads(raw))
+
+
+__all__ = ["EpisodeLog", "run_episode", "write_episode", "read_episode", "LOG_COLUMNS", "FINAL_REASONS", "DataFileError"]
