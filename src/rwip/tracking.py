@@ -47,11 +47,26 @@ def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
+def store_root(root: Path) -> Path:
+    """Folder of the embedded store: the project, also for queued DVC experiments.
+
+    ``dvc queue`` runs each experiment in a temporary copy under
+    ``<project>/.dvc/tmp/exps/``; its MLflow runs belong in the project's store, not
+    in a copy that DVC deletes afterwards.
+    """
+    parts = Path(root).resolve().parts
+    for i in range(len(parts) - 2):
+        if parts[i : i + 3] == (".dvc", "tmp", "exps"):
+            return Path(*parts[:i])
+    return Path(root).resolve()
+
+
 def tracking_uri(cfg_tracking: Any, root: Path) -> str:
-    """``MLFLOW_TRACKING_URI`` if set, else the configured URI, made absolute under root."""
+    """``MLFLOW_TRACKING_URI`` if set, else the configured URI, made absolute under the
+    project's :func:`store_root`."""
     uri = os.environ.get("MLFLOW_TRACKING_URI") or cfg_tracking.uri
     if uri.startswith("sqlite:///") and not uri.startswith("sqlite:////"):
-        uri = "sqlite:///" + str((root / uri.removeprefix("sqlite:///")).resolve())
+        uri = "sqlite:///" + str((store_root(root) / uri.removeprefix("sqlite:///")).resolve())
     return uri
 
 
@@ -83,8 +98,10 @@ class Tracker:
         exp = mlflow.get_experiment_by_name(cfg.tracking.experiment)
         if exp is None:
             artifacts = None
-            if not os.environ.get("MLFLOW_TRACKING_URI") and uri.startswith("sqlite"):
-                artifacts = (root / cfg.tracking.artifact_location).resolve().as_uri()
+            if uri.startswith("sqlite:///"):
+                # Artifacts beside the database, not in whatever folder we run from.
+                db = Path(uri.removeprefix("sqlite:///"))
+                artifacts = (db.parent / cfg.tracking.artifact_location).resolve().as_uri()
             mlflow.create_experiment(cfg.tracking.experiment, artifact_location=artifacts)
         mlflow.set_experiment(cfg.tracking.experiment)
         commit = git_commit(root)
@@ -124,10 +141,15 @@ class Tracker:
         if not self.active:
             return
         import mlflow.pytorch
+        import torch
         from mlflow.models import infer_signature
 
-        with_out = model(__import__("torch").as_tensor(input_example)).detach().numpy()
+        with torch.no_grad():
+            with_out = model(torch.as_tensor(input_example)).numpy()
         signature = infer_signature(input_example, with_out)
+        # Naming the requirements spares MLflow a ~17 s subprocess that infers them.
+        requirements = [f"torch=={torch.__version__.split('+')[0]}", f"mlflow=={self.mlflow.__version__}"]
         mlflow.pytorch.log_model(
-            model, name="model", signature=signature, input_example=input_example, registered_model_name=name
+            model, name="model", signature=signature, input_example=input_example,
+            registered_model_name=name, pip_requirements=requirements,
         )

@@ -1,0 +1,141 @@
+"""The success criterion of a trajectory: settled in a final window, never blown up.
+
+One definition serves the evaluation (``evaluate.success``, with ``blowup``) and the
+filter stage (``filter.final``, same fields without ``blowup``), so a clean OCP
+trajectory and a successful closed-loop run mean the same thing.
+
+Definition (all bounds inclusive)::
+
+    window samples  W = { k : t_k >= T - window }    (the last floor(window/dt) + 1 samples)
+    settled         |θ1|, |θ2| <= theta_max  and  |θ̇1|, |θ̇2| <= thetadot_max  on every k in W
+    blown up        any state NaN/inf anywhere, or |θ1|, |θ2|, |θ̇1|, |θ̇2| > blowup anywhere
+    success         settled and not blown up
+
+The blow-up bound applies to the pendulum's angles and rates only: the wheel speeds
+start anywhere in ±300 rad/s by design (thesis §4.2.1), so a bound of 100 on them
+would fail runs that never misbehaved; they are held at their limit by the drive.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from rwip.config.schema import ConfigError
+
+#: Columns of x holding the pendulum's angles and angular rates.
+_ANGLES = slice(0, 2)
+_RATES = slice(2, 4)
+
+
+def window_length(n_samples: int, dt: float, window: float, key: str = "window") -> int:
+    """Number of final samples inside a window of ``window`` s on a ``dt`` grid.
+
+    Parameters
+    ----------
+    n_samples : int
+        Samples per trajectory, N + 1.
+    dt : float
+        Sample interval, s.
+    window : float
+        Window length, s (> 0, at most the horizon).
+    key : str
+        Configuration key named in the error.
+
+    Returns
+    -------
+    int
+        ``floor(window / dt) + 1`` (the sample at ``T - window`` is inside).
+    """
+    if not window > 0:
+        raise ConfigError(f"config error: {key}: must be > 0 s (got {window!r})")
+    # The small tolerance keeps 0.5 / 0.01 = 49.999... from losing a sample.
+    n = int(np.floor(window / dt + 1e-9)) + 1
+    if n > n_samples:
+        raise ConfigError(
+            f"config error: {key}: {window} s is longer than the trajectories ({(n_samples - 1) * dt:g} s)"
+        )
+    return n
+
+
+def window_ok(x: np.ndarray, dt: float, window: float, theta_max: float, thetadot_max: float,
+              key: str = "window") -> np.ndarray:
+    """Whether each trajectory is settled over its final window.
+
+    Parameters
+    ----------
+    x : ndarray, (B, N + 1, 6) or (N + 1, 6)
+        States on the grid ``t_k = k dt``, rad and rad/s.
+    dt : float
+        Grid step, s.
+    window : float
+        Final window, s.
+    theta_max : float
+        Bound on |θ1|, |θ2| over the window, rad (inclusive).
+    thetadot_max : float
+        Bound on |θ̇1|, |θ̇2| over the window, rad/s (inclusive).
+    key : str
+        Configuration key of ``window`` for error messages.
+
+    Returns
+    -------
+    ndarray of bool, (B,) or scalar
+        NaN anywhere in the window counts as not settled.
+    """
+    x = np.asarray(x, dtype=float)
+    n = window_length(x.shape[-2], dt, window, key)
+    tail = x[..., -n:, :]
+    with np.errstate(invalid="ignore"):
+        ok = (np.abs(tail[..., _ANGLES]) <= theta_max).all(axis=(-2, -1))
+        ok &= (np.abs(tail[..., _RATES]) <= thetadot_max).all(axis=(-2, -1))
+    return ok
+
+
+def blown_up(x: np.ndarray, blowup: float | None) -> np.ndarray:
+    """Whether each trajectory has a non-finite state, or a pendulum state beyond ``blowup``.
+
+    Parameters
+    ----------
+    x : ndarray, (B, N + 1, 6) or (N + 1, 6)
+        States, rad and rad/s.
+    blowup : float or None
+        Bound on |θ|, |θ̇| anywhere (exclusive: exactly ``blowup`` is fine); ``None``
+        checks finiteness only.
+
+    Returns
+    -------
+    ndarray of bool, (B,) or scalar
+    """
+    x = np.asarray(x, dtype=float)
+    bad = ~np.isfinite(x).all(axis=(-2, -1))
+    if blowup is not None:
+        with np.errstate(invalid="ignore"):
+            bad |= (np.abs(x[..., :4]) > blowup).any(axis=(-2, -1))
+    return bad
+
+
+def is_success(x: np.ndarray, dt: float, criterion: Any, key: str = "evaluate.success") -> np.ndarray:
+    """The success criterion of the module docstring.
+
+    Parameters
+    ----------
+    x : ndarray, (B, N + 1, 6) or (N + 1, 6)
+        States on the grid ``t_k = k dt``, rad and rad/s.
+    dt : float
+        Grid step, s.
+    criterion : object
+        Anything with ``window``, ``theta_max``, ``thetadot_max`` and optionally
+        ``blowup`` (``cfg.evaluate.success``, ``cfg.filter.final``).
+    key : str
+        Configuration section named in error messages.
+
+    Returns
+    -------
+    ndarray of bool, (B,) or scalar
+    """
+    ok = window_ok(x, dt, criterion.window, criterion.theta_max, criterion.thetadot_max, key=f"{key}.window")
+    return ok & ~blown_up(x, getattr(criterion, "blowup", None))
+
+
+__all__ = ["window_length", "window_ok", "blown_up", "is_success"]

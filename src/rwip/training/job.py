@@ -1,0 +1,165 @@
+"""One training job of ``train.jobs`` end to end: data, split, scaling, fit, export.
+
+Outputs in the model folder (``Paths.model(name, write=True)``)::
+
+    weights.pt policy.pt policy.onnx policy.json scaling.json   (rwip.policies.exported)
+    config.yaml     the resolved configuration the model was trained with
+    curve.csv       epoch, train_loss, val_loss (MSE, A²): the DVC plot
+    checkpoint.pt   resume state (kept so a killed or extended run continues)
+
+``metrics.json`` is written beside them by the stage launcher from the returned dict.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import time
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import torch
+import yaml
+
+from rwip.config.schema import ConfigError, RwipConfig
+from rwip.data.windows import WindowSet, split_by_trajectory
+from rwip.paths import Paths
+from rwip.policies.exported import save_policy
+from rwip.policies.networks import PolicyNet, network_from_config
+from rwip.tracking import Tracker, params_hash
+from rwip.training.data import load_job_data
+from rwip.training.loop import FitResult, FitSettings, fit, resolve_device
+
+log = logging.getLogger(__name__)
+
+CURVE_CSV = "curve.csv"
+CONFIG_YAML = "config.yaml"
+CHECKPOINT = "checkpoint.pt"
+SETS = ("nominal", "perturbed")
+
+
+def job_of(cfg: RwipConfig, name: str | None):
+    """The ``train.jobs`` entry ``name`` (the stage's ``key``); ConfigError if unknown."""
+    if name not in cfg.train.jobs:
+        raise ConfigError(f"config error: key: must be one of the train.jobs {sorted(cfg.train.jobs)} (got {name!r})")
+    return cfg.train.jobs[name]
+
+
+def build_network(cfg: RwipConfig, arch: str) -> PolicyNet:
+    """The untrained network of ``arch``, initialised from ``train.seed``."""
+    return network_from_config(cfg.model, arch, cfg.plant.i_max, seed=cfg.train.seed)
+
+
+def write_curve(path: Path, history: list[dict[str, float]]) -> None:
+    """Training curve as CSV (``epoch, train_loss, val_loss``) for ``dvc plots``."""
+    tmp = path.with_suffix(".csv.tmp")
+    with tmp.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["epoch", "train_loss", "val_loss"])
+        for h in history:
+            w.writerow([h["epoch"], f"{h['train_loss']:.8g}", f"{h['val_loss']:.8g}"])
+    tmp.replace(path)
+
+
+def train_job(
+    cfg: RwipConfig,
+    name: str,
+    paths: Paths,
+    tracker: Tracker | None = None,
+    raw: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Train, export and register the model of job ``name``.
+
+    Parameters
+    ----------
+    cfg : RwipConfig
+        Validated configuration (``train``, ``model``, ``plant.i_max``).
+    name : str
+        A key of ``train.jobs``; also the model folder and the registered model
+        ``rwip-<name>``.
+    paths : Paths
+        Reads ``paths.clean(set)``, writes ``paths.model(name, write=True)``.
+    tracker : Tracker, optional
+        MLflow run (per-epoch metrics, the model, the folder as artifacts).
+    raw : mapping, optional
+        The configuration as plain data, saved as ``config.yaml``.
+
+    Returns
+    -------
+    dict
+        Metrics (losses in A², counts, throughput, export parity).
+    """
+    job = job_of(cfg, name)
+    tc = cfg.train
+    tracker = tracker or Tracker(None)
+    if tc.num_threads > 0:
+        torch.set_num_threads(tc.num_threads)
+    device = resolve_device(tc.device)
+    data = load_job_data({s: paths.clean(s) for s in SETS}, {"nominal": job.nominal, "perturbed": job.perturbed})
+    train_rows, val_rows = split_by_trajectory(data.source, tc.val_fraction, tc.seed)
+    train_set, val_set = data.subset(train_rows), data.subset(val_rows)
+    net = build_network(cfg, job.arch)
+    train_w = WindowSet.build(train_set.x, train_set.u, net.window, net.with_currents, device)
+    net.set_scaling(*train_w.feature_stats())
+    val_w = WindowSet.build(val_set.x, val_set.u, net.window, net.with_currents, device)
+
+    out = paths.model(name, write=True)
+    out.mkdir(parents=True, exist_ok=True)
+    identity = {
+        "job": job.model_dump(), "arch": net.spec(), "data": data.fingerprint(),
+        "train": tc.model_dump(exclude={"epochs", "device", "num_threads", "jobs"}),
+        "device_type": device.type,
+    }
+    settings = FitSettings(optimizer=tc.optimizer, lr=tc.lr, epochs=tc.epochs, batch_size=tc.batch_size,
+                           seed=tc.seed)
+    log.info("train@%s: %s on %d + %d trajectories (%d + %d samples), %s", name, job.arch, len(train_rows),
+             len(val_rows), len(train_w), len(val_w), device)
+
+    def on_epoch(entry: dict[str, float]) -> None:
+        tracker.log_metrics({"train_loss": entry["train_loss"], "val_loss": entry["val_loss"]}, step=entry["epoch"])
+
+    result: FitResult = fit(net, train_w, val_w, settings, checkpoint=out / CHECKPOINT,
+                            config_hash=params_hash(identity), on_epoch=on_epoch)
+    write_curve(out / CURVE_CSV, result.history)
+
+    net.load_state_dict(result.best_state)
+    t0 = time.perf_counter()
+    meta = save_policy(net, out, name, extra={
+        "trained": {"job": name, "epochs": len(result.history), "best_epoch": result.best_epoch,
+                    "best_val_loss": result.best_val_loss, "n_traj_train": int(len(train_rows)),
+                    "n_traj_val": int(len(val_rows)), "data": identity["data"]},
+    })
+    export_s = time.perf_counter() - t0
+    if raw is not None:
+        (out / CONFIG_YAML).write_text(yaml.safe_dump(dict(raw), sort_keys=False))
+    if max(meta["parity_onnx"], meta["parity_torchscript"]) > 1e-4:
+        raise RuntimeError(f"{out}: exported model differs from PyTorch by "
+                           f"{max(meta['parity_onnx'], meta['parity_torchscript']):.3g} A (export broken)")
+
+    example = val_w.gather(torch.arange(min(4, len(val_w)), device=device))[0].cpu().numpy()
+    tracker.log_torch_model(net.cpu().eval(), f"rwip-{name}", example)
+    tracker.log_artifact(out, "model_files")
+
+    last = result.history[-1] if result.history else {"train_loss": float("nan"), "val_loss": float("nan")}
+    return {
+        "arch": job.arch,
+        "best_val_loss": result.best_val_loss,
+        "best_epoch": result.best_epoch,
+        "initial_val_loss": result.initial_val_loss,
+        "final_train_loss": last["train_loss"],
+        "final_val_loss": last["val_loss"],
+        "epochs": len(result.history),
+        "resumed_from_epoch": result.resumed_from,
+        "n_traj_train": int(len(train_rows)),
+        "n_traj_val": int(len(val_rows)),
+        "n_traj_nominal": int(np.sum(data.source == "nominal")),
+        "n_traj_perturbed": int(np.sum(data.source == "perturbed")),
+        "n_samples_train": len(train_w),
+        "train_time_s": round(result.train_time_s, 3),
+        "samples_per_s": round(result.samples_per_s, 1),
+        "export_time_s": round(export_s, 3),
+        "parity_onnx": meta["parity_onnx"],
+        "parity_torchscript": meta["parity_torchscript"],
+        "device": result.device,
+    }

@@ -1,0 +1,238 @@
+"""The training loop: mini-batch imitation (MSE on the currents), best checkpoint, resume.
+
+Determinism: the weight initialisation is seeded by the caller, and every epoch seeds
+its own shuffling and dropout from ``(seed, epoch)``, so a run resumed after epoch e
+continues exactly as an uninterrupted one would (on CPU; cuDNN kernels on a GPU are
+not bitwise reproducible).
+
+Resume: after every epoch a checkpoint (model, optimiser, best weights, history) is
+written atomically. A later run with the same *config hash* (architecture, data,
+optimiser, batch size, seed; not the epoch count, so a finished run can be extended)
+continues after the last finished epoch; a different hash starts afresh.
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import torch
+from tqdm.auto import tqdm
+
+from rwip.data.windows import WindowSet
+from rwip.policies.networks import PolicyNet
+
+log = logging.getLogger(__name__)
+
+CHECKPOINT_VERSION = 1
+EVAL_BATCH = 16384
+
+
+@dataclass
+class FitSettings:
+    """What the loop needs of ``train`` (see :class:`rwip.config.schema.TrainSection`)."""
+
+    optimizer: str = "rmsprop"
+    lr: float = 8e-4
+    epochs: int = 100
+    batch_size: int = 2048
+    seed: int = 0
+    progress: bool = True
+
+
+@dataclass
+class FitResult:
+    """Outcome of :func:`fit`.
+
+    Attributes
+    ----------
+    history : list of dict
+        Per epoch: ``epoch`` (1-based), ``train_loss``, ``val_loss`` (MSE, A²), ``time_s``.
+    best_epoch : int
+        Epoch of the lowest validation loss (0: the untrained network).
+    best_val_loss, initial_val_loss : float
+        MSE, A².
+    best_state : dict
+        State dict (CPU tensors) of the best epoch.
+    resumed_from : int
+        Epochs found finished in the checkpoint (0 if none).
+    train_time_s : float
+        Time spent training in this call, s.
+    samples_per_s : float
+        Training samples per second in this call (0 if no epoch ran).
+    """
+
+    history: list[dict[str, float]]
+    best_epoch: int
+    best_val_loss: float
+    initial_val_loss: float
+    best_state: dict[str, torch.Tensor]
+    resumed_from: int = 0
+    train_time_s: float = 0.0
+    samples_per_s: float = 0.0
+    device: str = "cpu"
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def resolve_device(device: str) -> torch.device:
+    """``auto`` -> CUDA when available, else CPU; ``cuda`` without a GPU is an error."""
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if device == "cuda" and not torch.cuda.is_available():
+        raise RuntimeError("train.device=cuda but no CUDA device is available (use auto or cpu)")
+    return torch.device(device)
+
+
+def make_optimizer(name: str, params, lr: float) -> torch.optim.Optimizer:
+    """RMSprop (thesis), Adam or SGD with momentum 0.9."""
+    if name == "rmsprop":
+        return torch.optim.RMSprop(params, lr=lr)
+    if name == "adam":
+        return torch.optim.Adam(params, lr=lr)
+    if name == "sgd":
+        return torch.optim.SGD(params, lr=lr, momentum=0.9)
+    raise ValueError(f"unknown optimizer {name!r}")
+
+
+def _epoch_seed(seed: int, epoch: int) -> int:
+    return (seed * 1_000_003 + epoch * 7919) % (2**63 - 1)
+
+
+def evaluate_loss(net: PolicyNet, data: WindowSet, batch: int = EVAL_BATCH) -> float:
+    """Mean squared error (A²) of ``net`` on every sample of ``data`` (eval mode)."""
+    was_training = net.training
+    net.eval()
+    total = torch.zeros((), dtype=torch.float64, device=data.targets.device)
+    with torch.no_grad():
+        for start in range(0, len(data), batch):
+            idx = torch.arange(start, min(start + batch, len(data)), device=data.targets.device)
+            xb, yb = data.gather(idx)
+            total += ((net(xb) - yb) ** 2).sum(dtype=torch.float64)
+    net.train(was_training)
+    return float(total) / (2 * len(data))
+
+
+def _save(path: Path, state: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+
+
+def _load_checkpoint(path: Path | None, config_hash: str) -> dict[str, Any] | None:
+    if path is None or not Path(path).exists():
+        return None
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:  # a checkpoint from a killed write is never renamed, but be safe
+        log.warning("ignoring unreadable checkpoint %s (%s): training from scratch", path, exc)
+        return None
+    if ckpt.get("version") != CHECKPOINT_VERSION or ckpt.get("config_hash") != config_hash:
+        log.warning("checkpoint %s is for another configuration: training from scratch", path)
+        return None
+    return ckpt
+
+
+def fit(
+    net: PolicyNet,
+    train: WindowSet,
+    val: WindowSet,
+    settings: FitSettings,
+    checkpoint: Path | None = None,
+    config_hash: str = "",
+    on_epoch: Callable[[dict[str, float]], None] | None = None,
+) -> FitResult:
+    """Train ``net`` to imitate the targets of ``train``; keep the best on ``val``.
+
+    Parameters
+    ----------
+    net : PolicyNet
+        Initialised network with its scaling set; trained in place on the data's
+        device and left holding the *last* epoch's weights.
+    train, val : WindowSet
+        Samples, on the device to train on.
+    settings : FitSettings
+    checkpoint : Path, optional
+        Checkpoint file, written after every epoch and resumed from when its
+        ``config_hash`` matches.
+    config_hash : str
+        Identity of everything that determines the result except the epoch count.
+    on_epoch : callable, optional
+        Called with each history entry (also for epochs restored from a checkpoint).
+
+    Returns
+    -------
+    FitResult
+    """
+    device = train.targets.device
+    net.to(device)
+    opt = make_optimizer(settings.optimizer, net.parameters(), settings.lr)
+    ckpt = _load_checkpoint(checkpoint, config_hash)
+    if ckpt is not None:
+        net.load_state_dict(ckpt["model"])
+        opt.load_state_dict(ckpt["optimizer"])
+        history, best = ckpt["history"], ckpt["best"]
+        initial = ckpt["initial_val_loss"]
+        log.info("resuming from %s after epoch %d", checkpoint, len(history))
+    else:
+        initial = evaluate_loss(net, val)
+        history = []
+        best = {"epoch": 0, "val_loss": initial, "state": {k: v.detach().cpu().clone() for k, v in net.state_dict().items()}}
+    resumed_from = len(history)
+    for entry in history:
+        if on_epoch:
+            on_epoch(entry)
+
+    n = len(train)
+    per_epoch = math.ceil(n / settings.batch_size)
+    todo = max(0, settings.epochs - resumed_from)
+    bar = tqdm(total=todo * per_epoch, disable=not settings.progress or todo == 0, unit="batch",
+               dynamic_ncols=True, mininterval=1.0, smoothing=0.05)
+    t_start = time.perf_counter()
+    for epoch in range(resumed_from + 1, settings.epochs + 1):
+        t0 = time.perf_counter()
+        seed = _epoch_seed(settings.seed, epoch)
+        torch.manual_seed(seed)  # dropout masks
+        gen = torch.Generator().manual_seed(seed)
+        perm = torch.randperm(n, generator=gen).to(device)
+        net.train()
+        running = torch.zeros((), dtype=torch.float64, device=device)
+        bar.set_description(f"epoch {epoch}/{settings.epochs}")
+        for i in range(per_epoch):
+            idx = perm[i * settings.batch_size : (i + 1) * settings.batch_size]
+            xb, yb = train.gather(idx)
+            loss = torch.mean((net(xb) - yb) ** 2)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            running += loss.detach().double() * len(idx)
+            bar.update(1)
+            if i % 50 == 0:
+                bar.set_postfix(loss=f"{loss.item():.4g}", refresh=False)
+        entry = {"epoch": epoch, "train_loss": float(running) / n, "val_loss": evaluate_loss(net, val),
+                 "time_s": time.perf_counter() - t0}
+        history.append(entry)
+        if entry["val_loss"] < best["val_loss"]:
+            best = {"epoch": epoch, "val_loss": entry["val_loss"],
+                    "state": {k: v.detach().cpu().clone() for k, v in net.state_dict().items()}}
+        bar.set_postfix(train=f"{entry['train_loss']:.4g}", val=f"{entry['val_loss']:.4g}", refresh=True)
+        if checkpoint is not None:
+            _save(checkpoint, {"version": CHECKPOINT_VERSION, "config_hash": config_hash,
+                               "model": copy.deepcopy(net.state_dict()), "optimizer": opt.state_dict(),
+                               "history": history, "best": best, "initial_val_loss": initial})
+        if on_epoch:
+            on_epoch(entry)
+    bar.close()
+    elapsed = time.perf_counter() - t_start
+    ran = len(history) - resumed_from
+    return FitResult(
+        history=history, best_epoch=best["epoch"], best_val_loss=best["val_loss"], initial_val_loss=initial,
+        best_state=best["state"], resumed_from=resumed_from, train_time_s=elapsed,
+        samples_per_s=(ran * n / elapsed) if ran and elapsed > 0 else 0.0, device=str(device),
+    )

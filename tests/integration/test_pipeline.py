@@ -1,0 +1,156 @@
+"""The whole pipeline as a user drives it: `dvc repro` at scale=quick in a fresh copy.
+
+Slow by nature (a few minutes on two cores): it is the test of issue "pipeline".
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pyarrow.parquet as pq
+import pytest
+import yaml
+
+from rwip.paths import project_root
+
+pytestmark = pytest.mark.integration
+
+REPO = project_root()
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PATH"] = str(Path(sys.executable).parent) + os.pathsep + env.get("PATH", "")
+    env.pop("MLFLOW_TRACKING_URI", None)  # the embedded store inside the copy
+    env["RWIP_TQDM_DISABLE"] = "1"
+    return env
+
+
+def sh(args: list[str], cwd: Path, timeout: float = 900) -> subprocess.CompletedProcess:
+    res = subprocess.run(args, cwd=cwd, env=_env(), capture_output=True, text=True, timeout=timeout)
+    if res.returncode != 0:
+        raise AssertionError(f"{' '.join(args)} failed ({res.returncode}):\n{res.stdout[-4000:]}\n{res.stderr[-4000:]}")
+    return res
+
+
+def copy_repo(dest: Path) -> None:
+    files = subprocess.run(["git", "ls-files", "-co", "--exclude-standard", "-z"], cwd=REPO,
+                           capture_output=True, text=True, check=True).stdout.split("\0")
+    for rel in filter(None, files):
+        src = REPO / rel
+        if src.is_file():
+            (dest / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, dest / rel)
+
+
+@pytest.fixture(scope="module")
+def pipeline(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("pipeline") / "rwip"
+    root.mkdir()
+    copy_repo(root)
+    sh(["git", "init", "-q"], root)
+    sh(["git", "config", "user.email", "ci@example.invalid"], root)
+    sh(["git", "config", "user.name", "ci"], root)
+    params = sh([sys.executable, "-m", "rwip.config", "scale=quick"], root).stdout
+    (root / "params.yaml").write_text(params)
+    sh(["git", "add", "-A"], root)
+    sh(["git", "commit", "-qm", "fresh clone at scale=quick"], root)
+    sh(["dvc", "repro"], root, timeout=1200)
+    return root
+
+
+def _well_formed(path: Path) -> None:
+    assert path.exists(), f"declared output missing: {path}"
+    if path.is_dir():
+        files = [p for p in path.rglob("*") if p.is_file()]
+        assert files, f"empty output folder {path}"
+        for f in files[:50]:
+            _well_formed(f)
+        return
+    suffix = path.suffix
+    if suffix == ".parquet":
+        assert pq.read_metadata(path).num_rows > 0, path
+    elif suffix == ".json":
+        json.loads(path.read_text())
+    elif suffix == ".csv":
+        assert len(pd.read_csv(path)) > 0, path
+    elif suffix in (".yaml", ".yml"):
+        assert yaml.safe_load(path.read_text()) is not None, path
+    elif suffix == ".png":
+        assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", path
+    else:
+        assert path.stat().st_size > 0, path
+
+
+def test_every_declared_output_exists_and_is_well_formed(pipeline):
+    lock = yaml.safe_load((pipeline / "dvc.lock").read_text())["stages"]
+    dvc = yaml.safe_load((pipeline / "dvc.yaml").read_text())["stages"]
+    expected = set()
+    for name, stage in dvc.items():
+        keys = stage["foreach"] if "foreach" in stage else [None]
+        expected |= {f"{name}@{k}" if k else name for k in keys}
+    assert expected <= set(lock), f"stages that did not run: {sorted(expected - set(lock))}"
+    for name, stage in lock.items():
+        for out in stage.get("outs", []):
+            _well_formed(pipeline / out["path"])
+    for metrics in pipeline.glob("**/metrics.json"):
+        json.loads(metrics.read_text())
+
+
+def test_report_has_all_six_thesis_tables_with_numbers(pipeline):
+    text = (pipeline / "reports" / "report" / "report.md").read_text()
+    assert (pipeline / "reports" / "report" / "report.html").stat().st_size > 1000
+    for table in ("4.1", "4.2", "4.3", "4.4", "4.5", "4.6"):
+        m = re.search(rf"\*\*Table {re.escape(table)}[^\n]*\*\*\n\n(\|.*\n)+", text)
+        assert m, f"Table {table} missing from the report"
+        body = m.group(0).splitlines()[3:]
+        assert any(re.search(r"\d", row) for row in body), f"Table {table} has no numbers"
+
+
+def test_second_repro_has_nothing_to_do(pipeline):
+    out = sh(["dvc", "status"], pipeline).stdout
+    assert "up to date" in out, out
+
+
+def test_changing_a_training_parameter_reruns_only_training_and_downstream(pipeline):
+    params = pipeline / "params.yaml"
+    original = params.read_text()
+    try:
+        data = yaml.safe_load(original)
+        data["train"]["lr"] = data["train"]["lr"] * 2
+        params.write_text(yaml.safe_dump(data, sort_keys=False))
+        changed = set(json.loads(sh(["dvc", "status", "--json"], pipeline).stdout))
+        assert changed and all(s.startswith("train@") for s in changed), changed
+        dry = sh(["dvc", "repro", "--dry"], pipeline).stdout
+        ran = set(re.findall(r"Running stage '([^']+)'", dry))
+        upstream = {s for s in ran if s.split("@")[0] in ("sysid_record", "identify", "generate", "filter")}
+        assert not upstream, f"data stages would re-run: {upstream}"
+        assert any(s.startswith("train@") for s in ran), dry
+    finally:
+        params.write_text(original)
+
+
+def test_queued_experiments_run_and_show(pipeline):
+    sh(["dvc", "exp", "run", "--queue", "-S", "scale=quick", "-S", "rig.trials.n_positions=1,3"], pipeline)
+    sh(["dvc", "queue", "start", "-j", "1"], pipeline)
+    sh(["dvc", "queue", "status"], pipeline)
+    # `dvc exp show` lists both once the queue has drained.
+    import time
+
+    deadline = time.time() + 900
+    while time.time() < deadline:
+        status = sh(["dvc", "queue", "status"], pipeline).stdout
+        if not re.search(r"\b(Queued|Running)\b", status):
+            break
+        time.sleep(5)
+    assert "Failed" not in status, status
+    shown = json.loads(sh(["dvc", "exp", "show", "--json"], pipeline).stdout)
+    text = json.dumps(shown)
+    assert '"n_positions": 1' in text and '"n_positions": 3' in text, text[:2000]

@@ -1,0 +1,170 @@
+"""The receding-horizon MPC policy: its bookkeeping (with a recording solver) and, when
+the project's OCP solver is available, its closed loop against the OCP optimum."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from rwip.plant import N_PARAMS, PlantParams
+from rwip.policies.mpc import MpcPolicy, shift_plan
+
+H = 5  # plan intervals of the recording solver
+
+
+@dataclass
+class _Plan:
+    x: np.ndarray
+    u: np.ndarray
+    success: bool
+    solve_time: float
+
+
+class RecordingSolver:
+    """Returns plans whose currents identify the call and the step: u[j] = (call, j)."""
+
+    def __init__(self, fail_every: int = 0, nan_on: tuple[int, ...] = ()) -> None:
+        self.calls: list[tuple[np.ndarray, np.ndarray, object]] = []
+        self.fail_every = fail_every
+        self.nan_on = nan_on
+
+    def solve(self, x0, params, guess=None):
+        c = len(self.calls)
+        self.calls.append((np.array(x0), np.array(params), guess))
+        u = np.column_stack([np.full(H, float(c)), np.arange(H, dtype=float)])
+        x = np.tile(np.asarray(x0, float), (H + 1, 1)) + np.arange(H + 1)[:, None]
+        if c in self.nan_on:
+            u[:] = np.nan
+        ok = not (self.fail_every and (c + 1) % self.fail_every == 0)
+        return _Plan(x=x, u=u, success=ok, solve_time=1e-3)
+
+
+def _params(b: int) -> np.ndarray:
+    p = np.tile(PlantParams().to_vector(), (b, 1))
+    p[:, 0] += np.arange(b)  # distinguishable rows
+    return p
+
+
+def test_every_step_solves_each_row_on_its_own_plant_and_applies_the_first_current():
+    solver = RecordingSolver()
+    mpc = MpcPolicy(solver, _params(2))
+    mpc.reset(2)
+    x = np.arange(12, dtype=float).reshape(2, 6)
+    u0 = mpc.act(x)
+    np.testing.assert_array_equal(u0, [[0, 0], [1, 0]])
+    assert solver.calls[0][2] is None, "the first solve has no warm start"
+    np.testing.assert_array_equal(solver.calls[1][1], _params(2)[1])
+    np.testing.assert_array_equal(solver.calls[1][0], x[1])
+    u1 = mpc.act(x + 0.5)
+    np.testing.assert_array_equal(u1, [[2, 0], [3, 0]])
+    gx, gu = solver.calls[2][2]
+    # Warm start: the row's previous plan shifted by one step, measured state first.
+    np.testing.assert_array_equal(gx[0], x[0] + 0.5)
+    np.testing.assert_array_equal(gx[1:-1], solver.calls[0][0] + np.arange(2, H + 1)[:, None])
+    np.testing.assert_array_equal(gu[:-1, 1], np.arange(1, H))
+    np.testing.assert_array_equal(gu[-1], gu[-2])
+    assert mpc.timing()["n_solves"] == 4
+
+
+def test_recompute_every_applies_the_plan_in_between():
+    solver = RecordingSolver()
+    mpc = MpcPolicy(solver, _params(1), recompute_every=3)
+    mpc.reset(1)
+    us = [mpc.act(np.zeros((1, 6)))[0] for _ in range(7)]
+    assert len(solver.calls) == 3  # at steps 0, 3, 6
+    np.testing.assert_array_equal(np.array(us)[:, 1], [0, 1, 2, 0, 1, 2, 0])
+    np.testing.assert_array_equal(np.array(us)[:, 0], [0, 0, 0, 1, 1, 1, 2])
+    gx, gu = solver.calls[1][2]
+    np.testing.assert_array_equal(gu[:2, 1], [3, 4])  # shifted by the 3 steps elapsed
+
+
+def test_failed_solves_are_counted_and_garbage_keeps_the_previous_plan():
+    solver = RecordingSolver(fail_every=2, nan_on=(1,))
+    mpc = MpcPolicy(solver, _params(1))
+    mpc.reset(1)
+    first = mpc.act(np.zeros((1, 6)))
+    second = mpc.act(np.zeros((1, 6)))  # call 1 returns NaN: shifted call-0 plan applies
+    np.testing.assert_array_equal(first, [[0, 0]])
+    np.testing.assert_array_equal(second, [[0, 1]])
+    assert mpc.n_failed == 1 and mpc.n_solves == 2
+
+
+def test_reset_checks_the_batch_and_clears_statistics():
+    mpc = MpcPolicy(RecordingSolver(), _params(3))
+    with pytest.raises(ValueError, match="3 episodes"):
+        mpc.reset(2)
+    with pytest.raises(ValueError, match=f"\\(B, {N_PARAMS}\\)"):
+        MpcPolicy(RecordingSolver(), np.zeros(N_PARAMS))
+    mpc.reset(3)
+    mpc.act(np.zeros((3, 6)))
+    mpc.reset(3)
+    assert mpc.n_solves == 0 and mpc.solve_times == []
+
+
+def test_shift_plan_pads_with_the_last_entries():
+    x = np.arange(7 * 6, dtype=float).reshape(7, 6)
+    u = np.arange(12, dtype=float).reshape(6, 2)
+    xs, us = shift_plan(x, u, 2, np.full(6, -1.0))
+    np.testing.assert_array_equal(xs[0], -1.0)
+    np.testing.assert_array_equal(xs[1:5], x[3:7])
+    np.testing.assert_array_equal(xs[5:], [x[6], x[6]])
+    np.testing.assert_array_equal(us, np.vstack([u[2:], u[5], u[5]]))
+
+
+# ---------------------------------------------------- with the real OCP solver
+def _build_solver(cfg, horizon):
+    ocp = pytest.importorskip("rwip.ocp")
+    if not hasattr(ocp, "build_solver"):
+        pytest.skip("rwip.ocp.build_solver not available yet")
+    problem = ocp.OcpProblem.from_config(cfg.ocp, horizon=horizon)
+    return ocp.build_solver(problem, cfg.ocp)
+
+
+def test_mpc_with_the_full_horizon_cannot_beat_the_ocp_and_stays_close():
+    from rwip.evaluation import RolloutSettings, evaluate_policy
+    from rwip.evaluation.data import TestSet
+
+    from .test_evaluation_helpers import small_config
+
+    cfg = small_config(["ocp.horizon=1.0", "evaluate.success.window=0.3"])
+    settings = RolloutSettings.from_config(cfg)
+    solver = _build_solver(cfg, cfg.ocp.horizon)
+    x0 = np.array([0.08, -0.06, 0.3, -0.2, 30.0, -20.0])
+    p = PlantParams().to_vector()
+    opt = solver.solve(x0, p)
+    assert opt.success, opt.status
+    ts = TestSet("nominal", np.array([0]), x0[None], p[None], opt.x[None], opt.u[None], np.array([opt.cost]))
+    mpc = MpcPolicy(solver, ts.params)
+    table, res, _ = evaluate_policy(mpc, ts, settings)
+    # At step 0 the MPC solves exactly the OCP of the reference: same first current.
+    np.testing.assert_allclose(res.u[0, 0], opt.u[0], atol=1e-4)
+    # The OCP optimum is a lower bound of every feasible run over the same window (up to
+    # the solver's tolerance); re-planning over a receding 1 s horizon stays close to it.
+    ratio = float(table["cost_ratio"].iloc[0])
+    assert 1 - 1e-4 <= ratio < 1.1, ratio
+    assert mpc.n_failed == 0
+
+
+def test_stage_runs_mpc_on_its_first_trajectories_and_reports_its_timing(tmp_path):
+    from rwip.evaluation.run import run_evaluation
+    from rwip.paths import Paths
+
+    from .test_evaluation_helpers import initial_states, small_config, write_lqr_set
+
+    cfg = small_config(["evaluate.policies=[lqr,mpc]", "evaluate.sets=[nominal]", "evaluate.mpc.n_traj=2",
+                        "evaluate.mpc.horizon=0.3", "evaluate.mpc.recompute_every=2"])
+    _build_solver(cfg, cfg.evaluate.mpc.horizon)  # skips without the OCP solver
+    paths = Paths.tracked(tmp_path)
+    n = cfg.evaluate.n_test
+    x0 = initial_states(np.random.default_rng(5), n)
+    write_lqr_set(paths.clean("nominal", write=True), cfg, x0, np.tile(PlantParams().to_vector(), (n, 1)))
+    metrics = run_evaluation(cfg, paths, tmp_path / "out")
+    t = metrics["mpc_timing"]["nominal"]
+    assert t["n_traj"] == 2
+    assert t["n_solves"] == 2 * cfg.ocp.n_steps // 2, "one solve per trajectory every second step"
+    assert 0 < t["solve_time_median_s"] <= t["solve_time_max_s"]
+    mpc = metrics["policies"]["mpc"]["nominal"]
+    assert mpc["n"] == 2 and mpc["successes"] == 2, mpc
+    assert metrics["policies"]["lqr"]["nominal"]["n"] == n
