@@ -8,6 +8,7 @@ from __future__ import annotations
 import base64
 import html
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
@@ -74,8 +75,10 @@ def to_markdown(title: str, intro: str, sections: Sequence[Section], base: Path)
                 if item.note:
                     out += [f"_{item.note}_", ""]
             else:
-                rel = Path(item.path).resolve().relative_to(base.resolve()) if Path(item.path).is_absolute() else item.path
-                out += [f"![{item.caption}]({rel.as_posix() if isinstance(rel, Path) else rel})", "", f"_{item.caption}_", ""]
+                # relpath, not relative_to: figures live in the upstream stages' folders,
+                # outside the report's own, and must not be copied into it.
+                rel = Path(os.path.relpath(Path(item.path).resolve(), base.resolve())).as_posix()
+                out += [f"![{item.caption}]({rel})", "", f"_{item.caption}_", ""]
     return "\n".join(out).rstrip() + "\n"
 
 
@@ -83,11 +86,15 @@ def _inline_md(text: str) -> str:
     """Minimal Markdown for prose: paragraphs, bullet lists, `code`, **bold**."""
     import re
 
+    def emphasis(t: str) -> str:
+        t = re.sub(r"\*\*([^*]+)\*\*", r"<b>\1</b>", html.escape(t))
+        # Only whole-word underscores mark italics: `wall_time_s` and file names keep theirs.
+        return re.sub(r"(?<![\w])_([^_]+)_(?![\w])", r"<i>\1</i>", t)
+
     def span(t: str) -> str:
-        t = html.escape(t)
-        t = re.sub(r"`([^`]+)`", r"<code>\1</code>", t)
-        t = re.sub(r"\*\*([^*]+)\*\*", r"<b>\1</b>", t)
-        return re.sub(r"_([^_]+)_", r"<i>\1</i>", t)
+        # Code spans first, verbatim: no emphasis inside them.
+        parts = re.split(r"`([^`]+)`", t)
+        return "".join(f"<code>{html.escape(p)}</code>" if i % 2 else emphasis(p) for i, p in enumerate(parts))
 
     blocks, out = text.strip().split("\n\n"), []
     for b in blocks:
@@ -104,7 +111,8 @@ def to_html(title: str, intro: str, sections: Sequence[Section]) -> str:
         "<!doctype html><html><head><meta charset='utf-8'>",
         f"<title>{html.escape(title)}</title>",
         "<style>body{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;color:#222}"
-        "table{border-collapse:collapse;margin:.5em 0 1.5em}td,th{border:1px solid #ccc;padding:.25em .6em;text-align:right}"
+        ".wide{overflow-x:auto}table{border-collapse:collapse;margin:.5em 0 1.5em}"
+        "td,th{border:1px solid #ccc;padding:.25em .6em;text-align:right}td{white-space:nowrap}"
         "th{background:#f3f3f3}td:first-child,th:first-child{text-align:left}img{max-width:100%}"
         "caption{font-weight:bold;text-align:left;padding:.3em 0}figure{margin:1em 0}code{background:#f5f5f5}</style>",
         "</head><body>", f"<h1>{html.escape(title)}</h1>", _inline_md(intro),
@@ -120,7 +128,9 @@ def to_html(title: str, intro: str, sections: Sequence[Section]) -> str:
                     "<tr>" + "".join(f"<td>{html.escape(fmt(v))}</td>" for v in row) + "</tr>"
                     for row in item.frame.itertuples(index=False)
                 )
-                parts.append(f"<table><caption>{html.escape(item.caption)}</caption><tr>{head}</tr>{rows}</table>")
+                # Wide tables scroll inside their box instead of widening the page.
+                parts.append(f"<div class='wide'><table><caption>{html.escape(item.caption)}</caption>"
+                             f"<tr>{head}</tr>{rows}</table></div>")
                 if item.note:
                     parts.append(f"<p><i>{html.escape(item.note)}</i></p>")
             elif Path(item.path).exists():

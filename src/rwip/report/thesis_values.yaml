@@ -47,3 +47,6 @@ data_counts:   # §4.2.1
   nominal: {generated: 8000, kept: 5300}
   perturbed: {generated: 15000, kept: 8000}
   test_per_set: 500
+training:   # §4.2.2-4.2.3: trajectories each network was trained on, and epochs
+  nominal_nn: {nominal: 4800, epochs: 100}
+  robust_nn: {nominal: 2000, perturbed: 7000}

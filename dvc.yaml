@@ -1,0 +1,256 @@
+# rwip pipeline. Each stage is `python -m rwip.stages.<stage>` run on the composed,
+# tracked params.yaml (generated from conf/ by DVC's Hydra composition).
+# Stage outputs are listed file by file so that each stage's metrics.json can sit in
+# the stage's own folder; interrupted stages resume from their `persist` outputs.
+stages:
+  sysid_record:
+    cmd: python -m rwip.stages.sysid_record --config-dir . --config-name params
+    deps:
+      - src/rwip/rig
+      - src/rwip/plant
+      - src/rwip/stages/sysid_record.py
+    params: [plant.params, plant.i_max, plant.wheel_speed_max, plant.mass_holder_height, rig]
+    outs:
+      - data/sysid_record/free_theta1.parquet: {persist: true}
+      - data/sysid_record/free_theta2.parquet: {persist: true}
+      - data/sysid_record/spindown_w1.parquet: {persist: true}
+      - data/sysid_record/spindown_w2.parquet: {persist: true}
+      - data/sysid_record/records.json
+    metrics:
+      - data/sysid_record/metrics.json: {cache: false}
+
+  identify:
+    cmd: python -m rwip.stages.identify --config-dir . --config-name params
+    deps:
+      - data/sysid_record/free_theta1.parquet
+      - data/sysid_record/free_theta2.parquet
+      - data/sysid_record/spindown_w1.parquet
+      - data/sysid_record/spindown_w2.parquet
+      - data/sysid_record/records.json
+      - src/rwip/rig
+      - src/rwip/plant
+      - src/rwip/report/thesis_values.yaml
+      - src/rwip/stages/identify.py
+    params: [plant.params, rig.sysid]
+    outs:
+      - data/identify/plant.yaml
+      - data/identify/table_4_1.csv
+      - data/identify/table_4_1.json
+    metrics:
+      - data/identify/metrics.json: {cache: false}
+    plots:
+      - data/identify/fig_4_2.png
+
+  generate:
+    foreach: [nominal, perturbed]
+    do:
+      cmd: python -m rwip.stages.generate --config-dir . --config-name params key=${item}
+      deps:
+        - data/identify/plant.yaml
+        - src/rwip/ocp
+        - src/rwip/plant
+        - src/rwip/casadi_build.py
+        - src/rwip/data/shards.py
+        - src/rwip/data/trajectories.py
+        - src/rwip/parallel.py
+        - src/rwip/stages/generate.py
+      # Not `parallel`: the data do not depend on the worker count or the cluster.
+      params:
+        - plant
+        - ocp
+        - sampling.seed
+        - sampling.theta_max
+        - sampling.thetadot_max
+        - sampling.phidot_max
+        - sampling.perturbation
+        - sampling.sets.${item}
+        - sampling.shard_size
+      outs:
+        - data/ocp/${item}/steps: {persist: true}
+        - data/ocp/${item}/meta: {persist: true}
+      metrics:
+        - data/ocp/${item}/metrics.json: {cache: false}
+
+  filter:
+    foreach: [nominal, perturbed]
+    do:
+      cmd: python -m rwip.stages.filter --config-dir . --config-name params key=${item}
+      deps:
+        - data/ocp/${item}/steps
+        - data/ocp/${item}/meta
+        - src/rwip/data
+        - src/rwip/evaluation/success.py
+        - src/rwip/stages/filter.py
+      params:
+        - filter
+        - ocp
+        - sampling.sets.${item}
+      outs:
+        - data/clean/${item}/train.parquet
+        - data/clean/${item}/train_meta.parquet
+        - data/clean/${item}/test.parquet
+        - data/clean/${item}/test_meta.parquet
+        - data/clean/${item}/rules.csv
+      metrics:
+        - data/clean/${item}/metrics.json: {cache: false}
+
+  train:
+    foreach:
+      fnn_nominal: {arch: fnn}
+      rnn_nominal: {arch: rnn}
+      lstm_robust: {arch: lstm}
+    do:
+      cmd: python -m rwip.stages.train --config-dir . --config-name params key=${key}
+      deps:
+        - data/clean/nominal/train.parquet
+        - data/clean/nominal/train_meta.parquet
+        - data/clean/perturbed/train.parquet
+        - data/clean/perturbed/train_meta.parquet
+        - src/rwip/training
+        - src/rwip/policies/networks.py
+        - src/rwip/policies/neural.py
+        - src/rwip/policies/exported.py
+        - src/rwip/data/windows.py
+        - src/rwip/stages/train.py
+      params:
+        - model.${item.arch}
+        - train.optimizer
+        - train.lr
+        - train.epochs
+        - train.batch_size
+        - train.val_fraction
+        - train.seed
+        - train.device
+        - train.num_threads
+        - train.jobs.${key}
+        - plant.i_max
+      outs:
+        - models/${key}/weights.pt
+        - models/${key}/policy.pt
+        - models/${key}/policy.onnx
+        - models/${key}/policy.json
+        - models/${key}/scaling.json
+        - models/${key}/config.yaml
+        - models/${key}/checkpoint.pt: {persist: true, cache: false}
+      metrics:
+        - models/${key}/metrics.json: {cache: false}
+      plots:
+        - models/${key}/curve.csv: {x: epoch, y: val_loss, cache: false}
+
+  evaluate:
+    cmd: python -m rwip.stages.evaluate --config-dir . --config-name params
+    deps:
+      - data/identify/plant.yaml
+      - data/clean/nominal/test.parquet
+      - data/clean/nominal/test_meta.parquet
+      - data/clean/perturbed/test.parquet
+      - data/clean/perturbed/test_meta.parquet
+      - models/fnn_nominal
+      - models/rnn_nominal
+      - models/lstm_robust
+      - src/rwip/evaluation
+      - src/rwip/policies
+      - src/rwip/plant
+      - src/rwip/ocp
+      - src/rwip/stages/evaluate.py
+    params: [evaluate, ocp, plant, sampling.sets]
+    outs:
+      - reports/evaluate/results.parquet
+      - reports/evaluate/tables
+      - reports/evaluate/figures
+    metrics:
+      - reports/evaluate/metrics.json: {cache: false}
+    plots:
+      - reports/evaluate/plots/response.csv: {x: t, y: theta1_free, cache: false}
+      - reports/evaluate/plots/success_rates.csv:
+          {x: success_rate, y: policy, template: bar_horizontal, cache: false}
+      - reports/evaluate/plots/cost_ratio.csv: {x: traj_id, y: cost_ratio, template: scatter, cache: false}
+      - reports/evaluate/plots/success_plane.csv: {x: theta1_0, y: theta2_0, template: scatter, cache: false}
+
+  rig_trials:
+    cmd: python -m rwip.stages.rig_trials --config-dir . --config-name params
+    deps:
+      - data/identify/plant.yaml
+      - models/fnn_nominal
+      - models/lstm_robust
+      - src/rwip/rig
+      - src/rwip/plant
+      - src/rwip/policies
+      - src/rwip/evaluation/success.py
+      - src/rwip/ocp/cost.py
+      - src/rwip/report/thesis_values.yaml
+      - src/rwip/stages/rig_trials.py
+    params: [plant, rig, ocp.Q, ocp.R, ocp.dt, evaluate.success, evaluate.roles]
+    outs:
+      - data/rig_trials/logs: {persist: true}
+      - data/rig_trials/results.csv
+      - data/rig_trials/table_4_5.csv
+      - data/rig_trials/table_4_5.json
+      - data/rig_trials/table_4_6.csv
+      - data/rig_trials/table_4_6.json
+    metrics:
+      - data/rig_trials/metrics.json: {cache: false}
+    plots:
+      - data/rig_trials/figures
+
+  report:
+    cmd: python -m rwip.stages.report --config-dir . --config-name params
+    deps:
+      - data/sysid_record/metrics.json
+      - data/identify/metrics.json
+      - data/identify/table_4_1.json
+      - data/identify/fig_4_2.png
+      - data/ocp/nominal/metrics.json
+      - data/ocp/perturbed/metrics.json
+      - data/clean/nominal/metrics.json
+      - data/clean/nominal/rules.csv
+      - data/clean/perturbed/metrics.json
+      - data/clean/perturbed/rules.csv
+      - models/fnn_nominal/metrics.json
+      - models/rnn_nominal/metrics.json
+      - models/lstm_robust/metrics.json
+      - reports/evaluate/metrics.json
+      - reports/evaluate/tables
+      - reports/evaluate/figures
+      - data/rig_trials/metrics.json
+      - data/rig_trials/table_4_5.json
+      - data/rig_trials/table_4_6.json
+      - data/rig_trials/figures
+      - src/rwip/report
+      - src/rwip/ocp/cost.py          # its docstring is the cost definition in Methods
+      - src/rwip/evaluation/stats.py
+      - src/rwip/evaluation/figures.py
+      - src/rwip/stages/report.py
+    # Only what the text quotes; training hyper-parameters reach it through the models.
+    params:
+      - plant.params
+      - plant.mass_holder_height
+      - ocp
+      - sampling.theta_max
+      - sampling.thetadot_max
+      - sampling.phidot_max
+      - sampling.perturbation
+      - sampling.sets
+      - filter
+      - model
+      - evaluate
+      - rig
+      - train.jobs
+      - scale_name
+    outs:
+      - reports/report/report.md
+      - reports/report/report.html
+    metrics:
+      - reports/report/metrics.json: {cache: false}
+
+plots:
+  - closed_loop_theta1:
+      x: t
+      y:
+        reports/evaluate/plots/response.csv: [theta1_free, theta1_fnn_nominal, theta1_ocp]
+  - training_curves:
+      x: epoch
+      y:
+        models/fnn_nominal/curve.csv: [train_loss, val_loss]
+        models/rnn_nominal/curve.csv: [train_loss, val_loss]
+        models/lstm_robust/curve.csv: [train_loss, val_loss]
