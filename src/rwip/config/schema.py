@@ -89,6 +89,7 @@ class OcpSection(_Section):
     max_cpu_time: float = Field(gt=0)
     compile: bool = True
     guess: Literal["lqr", "zero"] = "lqr"
+    fallback: Literal["exact", "none"] = "exact"  # ipopt_gn: retry failed solves with the exact Hessian
 
     @model_validator(mode="after")
     def _grid(self) -> "OcpSection":
@@ -160,8 +161,12 @@ class RecurrentArch(_Section):
     layers: int = Field(ge=1)
     head: list[int]
     dropout: float = Field(ge=0, lt=1)
-    window: int = Field(ge=1)
+    window: int = Field(ge=1, description="steps per input window (mode=window only)")
     with_currents: bool = False
+    mode: Literal["stateful", "window"] = Field(
+        "stateful", description="stateful: carry (h, c) across control steps; window: re-run W steps each step")
+    chunk: int = Field(100, ge=0, description="mode=stateful training: truncated-BPTT chunk in steps, state "
+                       "carried across a trajectory's chunks; 0 = whole trajectories")
 
 
 class ModelSection(_Section):
@@ -204,6 +209,7 @@ class MpcSection(_Section):
     n_traj: int = Field(ge=0, description="trajectories of each set run under MPC (first ones)")
     horizon: float = Field(gt=0, description="s, prediction horizon (multiple of ocp.dt)")
     recompute_every: int = Field(ge=1, description="steps between re-solves (in between: the plan)")
+    max_cpu_time: float = Field(gt=0, description="s per MPC solve; then the last iterate is applied")
 
 
 class EvaluateRoles(_Section):

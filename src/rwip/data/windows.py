@@ -10,6 +10,11 @@ and step-by-step inference see identical inputs.
 
 Windows are never materialised (W × larger than the data): the padded per-trajectory
 features are kept once and a batch is gathered by flat indices.
+
+Stateful recurrent networks train on whole trajectories instead (:class:`SequenceSet`):
+the input of step k is the sequence of step features 0 … k, carried as the recurrent
+state, and the targets are all of ``u_0 … u_{N-1}``. The step features are the same
+as in window mode (:func:`step_features`), so there is no padding at all.
 """
 
 from __future__ import annotations
@@ -161,4 +166,47 @@ class WindowSet:
         f = self.padded.shape[1]
         steps = self.padded.reshape(-1, self.n_steps + w - 1, f)[:, w - 1 : w - 1 + self.n_steps].reshape(-1, f)
         steps = steps.double()
+        return steps.mean(0).cpu().numpy(), steps.std(0).cpu().numpy()
+
+
+@dataclass
+class SequenceSet:
+    """Whole trajectories for stateful recurrent networks, on a device.
+
+    Attributes
+    ----------
+    features : torch.Tensor, (B, N, F) float32
+        Step features of steps 0..N-1 (:func:`step_features`; the final state N has no
+        current to imitate).
+    targets : torch.Tensor, (B, N, 2) float32
+        Currents ``u[b, k]``, A.
+    """
+
+    features: torch.Tensor
+    targets: torch.Tensor
+
+    @classmethod
+    def build(cls, x: np.ndarray, u: np.ndarray, with_currents: bool,
+              device: str | torch.device = "cpu") -> "SequenceSet":
+        """From trajectories ``x (B, N + 1, 6)`` and ``u (B, N, 2)``."""
+        n = np.asarray(u).shape[1]
+        feats = np.ascontiguousarray(step_features(x, u, with_currents)[:, :n])
+        return cls(features=torch.from_numpy(feats).to(device),
+                   targets=torch.from_numpy(np.asarray(u, dtype=np.float32).copy()).to(device))
+
+    def __len__(self) -> int:
+        """Number of samples (time steps with a target), B · N, as for :class:`WindowSet`."""
+        return self.targets.shape[0] * self.targets.shape[1]
+
+    @property
+    def n_traj(self) -> int:
+        return self.targets.shape[0]
+
+    @property
+    def n_steps(self) -> int:
+        return self.targets.shape[1]
+
+    def feature_stats(self) -> tuple[np.ndarray, np.ndarray]:
+        """Mean and standard deviation ``(F,)`` of the features over every step."""
+        steps = self.features.reshape(-1, self.features.shape[2]).double()
         return steps.mean(0).cpu().numpy(), steps.std(0).cpu().numpy()

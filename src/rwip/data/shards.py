@@ -1,0 +1,180 @@
+"""Resumable, atomic Parquet shards of one trajectory set.
+
+Layout of a set folder (``Paths.ocp(set)``)::
+
+    steps/shard-00000.parquet   steps table (rwip.data.trajectories), trajectories 0..S-1
+    meta/shard-00000.parquet    one metadata row per trajectory of the same shard
+    meta/manifest.json          what the data depend on (config hash, shard size, count)
+
+Shard ``i`` holds trajectory ids ``[i·S, min((i+1)·S, n))`` with ``S = shard_size``, so
+its content depends only on ``i``, never on which worker solved it or when. Each file
+is written atomically (temporary name, then rename) and the metadata file last: a
+shard is finished exactly when its metadata file exists. A killed run therefore
+leaves only finished shards (plus, at most, a steps file without metadata, which is
+redone), and a restarted run solves the missing shards only.
+
+If the manifest differs (a changed configuration), the old shards are stale: they are
+deleted before anything is solved, so a folder never mixes two configurations.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import shutil
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import pandas as pd
+
+from rwip.data.trajectories import DataError, read_parquet, write_parquet
+
+log = logging.getLogger(__name__)
+
+MANIFEST = "manifest.json"
+
+
+def shard_ranges(n: int, shard_size: int) -> list[range]:
+    """Trajectory ids of every shard: ``[range(0, S), range(S, 2S), …]`` covering ``0..n-1``."""
+    if n < 1 or shard_size < 1:
+        raise ValueError(f"need n >= 1 and shard_size >= 1, got {n}, {shard_size}")
+    return [range(s, min(s + shard_size, n)) for s in range(0, n, shard_size)]
+
+
+class ShardStore:
+    """The shards of one set under ``folder``.
+
+    Parameters
+    ----------
+    folder : Path
+        The set folder (``Paths.ocp(set, write=True)``).
+    """
+
+    def __init__(self, folder: Path) -> None:
+        self.folder = Path(folder)
+        self.steps_dir = self.folder / "steps"
+        self.meta_dir = self.folder / "meta"
+
+    def steps_path(self, index: int) -> Path:
+        return self.steps_dir / f"shard-{index:05d}.parquet"
+
+    def meta_path(self, index: int) -> Path:
+        return self.meta_dir / f"shard-{index:05d}.parquet"
+
+    # ---------------------------------------------------------------- manifest
+    @staticmethod
+    def fingerprint(manifest: Mapping[str, Any]) -> str:
+        """Stable hash of a manifest mapping."""
+        return hashlib.sha256(json.dumps(manifest, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+    def prepare(self, manifest: Mapping[str, Any]) -> int:
+        """Make the folder hold only shards of ``manifest``; return how many are finished.
+
+        A missing or different manifest removes any existing shards first.
+        """
+        wanted = {"fingerprint": self.fingerprint(manifest), **manifest}
+        path = self.meta_dir / MANIFEST
+        if path.exists():
+            try:
+                old = json.loads(path.read_text())
+            except (OSError, json.JSONDecodeError):
+                old = {}
+            if old.get("fingerprint") != wanted["fingerprint"]:
+                log.warning("%s: configuration changed since these shards were written; starting over", self.folder)
+                self.clear()
+        elif self.steps_dir.exists() or self.meta_dir.exists():
+            self.clear()
+        self.meta_dir.mkdir(parents=True, exist_ok=True)
+        self.steps_dir.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{MANIFEST}.tmp")
+        tmp.write_text(json.dumps(wanted, indent=2, sort_keys=True, default=str) + "\n")
+        tmp.replace(path)
+        # Leftover temporary files of a killed writer are never valid data.
+        for stale in list(self.steps_dir.glob(".*.tmp")) + list(self.meta_dir.glob(".*.tmp")):
+            stale.unlink(missing_ok=True)
+        return len(self.finished())
+
+    def clear(self) -> None:
+        """Delete all shards (and the manifest)."""
+        for d in (self.steps_dir, self.meta_dir):
+            if d.exists():
+                shutil.rmtree(d)
+
+    # ------------------------------------------------------------------ shards
+    def finished(self) -> set[int]:
+        """Indices of shards whose metadata (written last) and steps both exist."""
+        done = set()
+        for p in self.meta_dir.glob("shard-*.parquet"):
+            i = int(p.stem.split("-")[1])
+            if self.steps_path(i).exists():
+                done.add(i)
+        return done
+
+    def write(self, index: int, steps: pd.DataFrame, meta: pd.DataFrame) -> None:
+        """Write shard ``index``: steps first, metadata last (each atomic)."""
+        write_parquet(steps, self.steps_path(index))
+        write_parquet(meta, self.meta_path(index))
+
+    def read_meta(self, expect_n: int | None = None) -> pd.DataFrame:
+        """Metadata of all finished shards, sorted by ``traj_id``.
+
+        Parameters
+        ----------
+        expect_n : int, optional
+            Check that exactly trajectories ``0..expect_n-1`` are present, once each.
+
+        Raises
+        ------
+        DataError
+            Missing folder or shards, duplicates or gaps; names the folder.
+        """
+        if not (self.meta_dir / MANIFEST).exists():
+            raise DataError(f"{self.folder}: no OCP shards here (run the generate stage first)")
+        files = sorted(self.meta_path(i) for i in self.finished())
+        if not files:
+            raise DataError(f"{self.meta_dir}: no finished shards (run the generate stage first)")
+        meta = pd.concat([read_parquet(f, required=("traj_id",)) for f in files], ignore_index=True)
+        meta = meta.sort_values("traj_id", kind="stable").reset_index(drop=True)
+        ids = meta["traj_id"].to_numpy()
+        if len(np.unique(ids)) != len(ids):
+            raise DataError(f"{self.meta_dir}: duplicate traj_id values")
+        if expect_n is not None and not np.array_equal(ids, np.arange(expect_n)):
+            missing = np.setdiff1d(np.arange(expect_n), ids)
+            raise DataError(
+                f"{self.meta_dir}: expected trajectories 0..{expect_n - 1}, {len(missing)} missing "
+                f"(first {missing[:5].tolist()}); rerun the generate stage to finish it"
+            )
+        return meta
+
+    def read(self, expect_n: int | None = None, traj_ids: np.ndarray | None = None
+             ) -> tuple[pd.DataFrame, pd.DataFrame]:
+        """Steps and metadata of all finished shards (or only ``traj_ids``), sorted.
+
+        Raises
+        ------
+        DataError
+            As :meth:`read_meta`, or steps that do not match the metadata.
+        """
+        meta = self.read_meta(expect_n)
+        index = sorted(self.finished())
+        if traj_ids is not None:
+            meta = meta[meta["traj_id"].isin(traj_ids)].reset_index(drop=True)
+        frames = []
+        for i in index:
+            part = read_parquet(self.steps_path(i), required=("traj_id", "k"))
+            if traj_ids is not None:
+                part = part[part["traj_id"].isin(traj_ids)]
+            frames.append(part)
+        steps = pd.concat(frames, ignore_index=True).sort_values(["traj_id", "k"], kind="stable")
+        if not np.array_equal(np.unique(steps["traj_id"].to_numpy()), meta["traj_id"].to_numpy()):
+            raise DataError(f"{self.folder}: steps and metadata hold different trajectories")
+        return steps.reset_index(drop=True), meta
+
+    def manifest(self) -> dict[str, Any]:
+        """The manifest written by :meth:`prepare`."""
+        path = self.meta_dir / MANIFEST
+        if not path.exists():
+            raise DataError(f"{path}: not found (run the generate stage first)")
+        return json.loads(path.read_text())

@@ -1,0 +1,104 @@
+"""The Dask client, in one place (DESIGN.md §6).
+
+Default (``parallel.scheduler: null``): a ``LocalCluster`` of worker *processes*, one
+per core (``parallel.n_workers`` to choose), ``threads_per_worker`` threads each
+(1: the OCP solver is single-threaded Python/C, and threads would fight over the GIL).
+
+Scale out by pointing ``parallel.scheduler`` at an existing scheduler; the stage sends
+the same tasks there, and the results do not depend on how many workers take them:
+
+* by hand, on any machines that share the project folder and its virtual environment::
+
+      dask scheduler --port 8786                      # on the head node
+      dask worker tcp://head:8786 --nworkers 16 --nthreads 1   # on each compute node
+      python -m rwip.stages.generate key=perturbed parallel.scheduler=tcp://head:8786
+
+* on SLURM with dask-jobqueue (``pip install dask-jobqueue``)::
+
+      from dask_jobqueue import SLURMCluster
+      cluster = SLURMCluster(cores=16, processes=16, memory="32GB", walltime="02:00:00")
+      cluster.scale(jobs=4)            # 64 workers
+      print(cluster.scheduler_address) # -> parallel.scheduler=tcp://...
+
+  (PBSCluster, SGECluster … likewise). Keep that Python process alive while the stage
+  runs; the workers need the rwip package importable (same venv on a shared disk).
+
+Worker processes get ``OMP_NUM_THREADS=1`` (and the MKL/OpenBLAS equivalents): IPOPT's
+linear solver would otherwise start a thread per core in every worker and
+oversubscribe the machine (measured: 2 workers × 2 BLAS threads run slower than 2 × 1).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+from typing import Any, Iterator
+
+from rwip.config.schema import ConfigError
+
+log = logging.getLogger(__name__)
+
+#: Environment of worker processes: one BLAS/OpenMP thread each.
+SINGLE_THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def default_workers() -> int:
+    """One worker per core available to this process."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - non-Linux
+        return max(1, os.cpu_count() or 1)
+
+
+@contextlib.contextmanager
+def dask_client(parallel: Any) -> Iterator[Any]:
+    """A ``distributed.Client`` for the ``parallel`` section; closed on exit.
+
+    Parameters
+    ----------
+    parallel : ParallelSection
+        ``scheduler`` (address or null), ``n_workers`` (null: one per core),
+        ``threads_per_worker``.
+
+    Yields
+    ------
+    distributed.Client
+    """
+    from distributed import Client, LocalCluster
+
+    if parallel.scheduler:
+        try:
+            client = Client(parallel.scheduler, timeout="30s")
+        except (OSError, TimeoutError) as exc:
+            raise ConfigError(
+                f"config error: parallel.scheduler: cannot reach {parallel.scheduler!r} ({exc})"
+            ) from None
+        log.info("dask: connected to %s (%d workers)", parallel.scheduler, len(client.scheduler_info()["workers"]))
+        try:
+            yield client
+        finally:
+            client.close()
+        return
+    n = parallel.n_workers or default_workers()
+    # Children inherit the environment at spawn: set the thread caps before starting them.
+    saved = {k: os.environ.get(k) for k in SINGLE_THREAD_ENV}
+    os.environ.update(SINGLE_THREAD_ENV)
+    try:
+        cluster = LocalCluster(
+            n_workers=n, threads_per_worker=parallel.threads_per_worker, processes=True,
+            dashboard_address=None, silence_logs=logging.WARNING,
+        )
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    client = Client(cluster)
+    log.info("dask: LocalCluster with %d worker(s) x %d thread(s)", n, parallel.threads_per_worker)
+    try:
+        yield client
+    finally:
+        client.close()
+        cluster.close()

@@ -1,0 +1,88 @@
+"""Stage ``generate@<set>``: OCP trajectories of one set (``key`` = a name in ``sampling.sets``).
+
+Reads the nominal plant (``plant.source``), writes Parquet shards under
+``data/ocp/<set>/{steps,meta}/`` and ``data/ocp/<set>/metrics.json``. A killed run
+resumes where it stopped (the output is declared ``persist`` in ``dvc.yaml``, and the
+shard manifest guards against mixing configurations). Run by hand::
+
+    python -m rwip.stages.generate key=nominal scale=quick plant.source=config
+    python -m rwip.stages.generate key=perturbed parallel.scheduler=tcp://head:8786
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from typing import Any
+
+from rwip.config import ConfigError, load_plant_params
+from rwip.data.shards import ShardStore
+from rwip.ocp import OcpProblem, build_solver
+from rwip.ocp.generate import GenerateSpec, generate_set
+from rwip.parallel import dask_client
+from rwip.stages._app import StageContext, launch
+
+log = logging.getLogger("rwip.generate")
+
+#: Trajectories of the whole thesis data set (8000 nominal + 15000 perturbed, §4.2.1).
+THESIS_TOTAL = 23000
+
+
+def set_name(ctx: StageContext) -> str:
+    """The stage key, checked against ``sampling.sets``."""
+    key = ctx.key
+    sets = ctx.cfg.sampling.sets
+    if key is None or key not in sets:
+        raise ConfigError(f"config error: key: must name a set of sampling.sets ({', '.join(sorted(sets))}), got {key!r}")
+    return key
+
+
+def solver_settings(ocp: Any) -> dict[str, Any]:
+    """The solver settings of ``cfg.ocp`` as plain data (shipped to Dask workers)."""
+    return {"solver": ocp.solver, "tol": ocp.tol, "max_iter": ocp.max_iter, "max_cpu_time": ocp.max_cpu_time,
+            "compile": ocp.compile, "guess": ocp.guess, "fallback": ocp.fallback}
+
+
+def run(ctx: StageContext) -> dict[str, Any]:
+    cfg = ctx.cfg
+    name = set_name(ctx)
+    nominal = load_plant_params(cfg, ctx.paths)
+    problem = OcpProblem.from_config(cfg.ocp)
+    settings = solver_settings(cfg.ocp)
+    t0 = time.perf_counter()
+    # Build (and compile, on a cold cache) here first, so the workers only load the
+    # cached library instead of all compiling the same code at once.
+    build_solver(problem, None, **settings).warm()
+    log.info("solver %s ready in %.1f s", settings["solver"], time.perf_counter() - t0)
+    spec = GenerateSpec(
+        set_name=name, n=cfg.sampling.sets[name].n, shard_size=cfg.sampling.shard_size, problem=problem,
+        solver=settings, sampling=cfg.sampling, nominal=nominal, holder_height=cfg.plant.mass_holder_height,
+    )
+    store = ShardStore(ctx.paths.ocp(name, write=True))
+    with dask_client(cfg.parallel) as client:
+        # RWIP_TQDM_DISABLE=1 (CI, the integration test) keeps logs free of bars.
+        progress = os.environ.get("RWIP_TQDM_DISABLE", "0").lower() not in ("1", "true", "yes")
+        report = generate_set(spec, store, client, progress=progress,
+                              on_shard=lambda i, meta: ctx.tracker.log_metrics(
+                                  {"shard_solved": int(meta["success"].sum()),
+                                   "shard_solve_time_median_s": float(meta["solve_time"].median())}, step=i))
+    metrics = report.metrics()
+    if report.solved_now:
+        metrics["thesis_scale_estimate_min"] = THESIS_TOTAL * report.solve_wall / report.solved_now / 60.0
+    log.info(
+        "generate@%s: %d/%d solved (%.1f %%), solve time median %.3f s p90 %.3f s, iterations median %.0f, "
+        "%d shard(s) resumed, %.1f s wall on %d worker(s)",
+        name, metrics["solved"], metrics["n"], 100 * metrics["success_rate"], metrics["solve_time_median_s"],
+        metrics["solve_time_p90_s"], metrics["iterations_median"], metrics["shards_resumed"], report.solve_wall,
+        report.n_workers,
+    )
+    return metrics
+
+
+def main() -> None:
+    launch("generate", run, metrics_dir=lambda ctx: ctx.paths.ocp(ctx.key, write=True))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,148 @@
+"""Generation: per-trajectory seeding, shards, resume after a kill, Dask determinism,
+and the generate/filter stages end to end on a shrunken configuration."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from rwip.config import ConfigError, compose
+from rwip.config.load import compose_dict
+from rwip.data.shards import ShardStore, shard_ranges
+from rwip.data.split import TEST_META, TEST_STEPS, TRAIN_META, TRAIN_STEPS
+from rwip.data.trajectories import PARAM_COLUMNS, X0_COLUMNS, DataError, read_parquet
+from rwip.ocp import OcpProblem
+from rwip.ocp.generate import GenerateSpec, generate_set
+from rwip.ocp.sampling import sample_trajectory
+from rwip.paths import Paths
+from rwip.stages import filter as filter_stage
+from rwip.stages import generate as generate_stage
+from rwip.stages._app import execute
+
+SMALL = [
+    "ocp.horizon=1.0", "plant.source=config", "tracking.enabled=false",
+    "sampling.sets.nominal.n=6", "sampling.sets.perturbed.n=6", "sampling.shard_size=2",
+]
+# solve_time is wall time: the only column that legitimately differs between runs.
+NONDETERMINISTIC = ["solve_time"]
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return compose(SMALL)
+
+
+def _spec(cfg, set_name="perturbed"):
+    return GenerateSpec(
+        set_name=set_name, n=cfg.sampling.sets[set_name].n, shard_size=cfg.sampling.shard_size,
+        problem=OcpProblem.from_config(cfg.ocp), solver=generate_stage.solver_settings(cfg.ocp),
+        sampling=cfg.sampling, nominal=cfg.plant.params.to_params(), holder_height=cfg.plant.mass_holder_height,
+    )
+
+
+def _frames(folder):
+    steps, meta = ShardStore(folder).read()
+    return steps, meta.drop(columns=NONDETERMINISTIC)
+
+
+def test_samples_are_seeded_per_trajectory_and_within_the_ranges(cfg):
+    nominal = cfg.plant.params.to_params()
+    a = [sample_trajectory(cfg.sampling, "perturbed", i, nominal, 0.31) for i in range(50)]
+    b = [sample_trajectory(cfg.sampling, "perturbed", i, nominal, 0.31) for i in reversed(range(50))][::-1]
+    assert all(np.array_equal(s.x0, t.x0) and np.array_equal(s.params, t.params) for s, t in zip(a, b))
+    x0 = np.array([s.x0 for s in a])
+    hi = np.array([np.pi / 4] * 2 + [5.0] * 2 + [300.0] * 2)
+    assert np.all(np.abs(x0) <= hi) and np.all(np.abs(x0).max(axis=0) > 0.7 * hi)
+    m = np.array([s.mass_frac for s in a])
+    k = np.array([s.spring_scale for s in a])
+    f = np.array([s.friction_scale for s in a])
+    assert m.min() >= 0 and m.max() <= 0.3 and k.min() >= 0.8 and k.max() <= 1.0 and f.min() >= 0.8 and f.max() <= 1.2
+    s = a[7]
+    expected = nominal.perturbed(s.mass_frac, s.spring_scale, s.friction_scale, holder_height=0.31)
+    assert np.array_equal(s.params, expected.to_vector())
+    # Nominal sets keep the nominal plant; sets differ in their draws.
+    n0 = sample_trajectory(cfg.sampling, "nominal", 7, nominal, 0.31)
+    assert np.array_equal(n0.params, nominal.to_vector()) and not np.array_equal(n0.x0, s.x0)
+    with pytest.raises(ConfigError, match="key"):
+        sample_trajectory(cfg.sampling, "bogus", 0, nominal, 0.31)
+
+
+def test_shard_ranges_cover_every_id_once():
+    r = shard_ranges(7, 3)
+    assert [list(x) for x in r] == [[0, 1, 2], [3, 4, 5], [6]]
+
+
+def test_killed_run_resumes_to_identical_data_and_dask_matches_in_process(cfg, tmp_path):
+    spec = _spec(cfg)
+    # Reference: one uninterrupted in-process run (one worker).
+    ref = ShardStore(tmp_path / "ref")
+    rep = generate_set(spec, ref, client=None, progress=False)
+    assert rep.metrics()["n"] == 6 and rep.shards_total == 3 and rep.metrics()["complete"]
+    ref_steps, ref_meta = _frames(ref.folder)
+
+    # Killed after one shard (plus a half-written leftover), then resumed.
+    store = ShardStore(tmp_path / "killed")
+    generate_set(spec, store, client=None, progress=False, max_shards=1)
+    assert store.finished() == {0}
+    with pytest.raises(DataError, match="missing"):
+        store.read_meta(expect_n=6)
+    (store.steps_dir / ".shard-00001.parquet.123.tmp").write_bytes(b"partial")
+    ref_steps.head(3).to_parquet(store.steps_path(2))  # steps without metadata: not finished
+    rep2 = generate_set(spec, store, client=None, progress=False)
+    assert rep2.shards_resumed == 1 and rep2.solved_now == 4
+    steps, meta = _frames(store.folder)
+    pd.testing.assert_frame_equal(steps, ref_steps)
+    pd.testing.assert_frame_equal(meta, ref_meta)
+    assert not list(store.steps_dir.glob(".*.tmp"))
+
+    # Two Dask worker processes (a real LocalCluster): same shards, byte for byte in value.
+    from rwip.parallel import dask_client
+
+    par = compose(SMALL + ["parallel.n_workers=2"]).parallel
+    dask_store = ShardStore(tmp_path / "dask")
+    with dask_client(par) as client:
+        assert len(client.scheduler_info()["workers"]) == 2
+        rep3 = generate_set(spec, dask_store, client=client, progress=False)
+    assert rep3.n_workers == 2
+    steps, meta = _frames(dask_store.folder)
+    pd.testing.assert_frame_equal(steps, ref_steps)
+    pd.testing.assert_frame_equal(meta, ref_meta)
+
+    # A changed configuration never mixes with old shards.
+    changed = GenerateSpec(**{**spec.__dict__, "n": 4})
+    assert ShardStore(tmp_path / "ref").prepare(changed.manifest()) == 0
+
+
+def test_generate_and_filter_stages_end_to_end(tmp_path):
+    # Small initial states, so that most settle within the shortened 1 s horizon.
+    raw = compose_dict(SMALL + ["key=nominal", "filter.test_size=1", "parallel.n_workers=1",
+                                "sampling.theta_max=0.05", "sampling.thetadot_max=0.1", "sampling.phidot_max=20"])
+    paths = Paths(read_root=tmp_path, write_root=tmp_path)
+    # In-process client-free path is covered above; here the stage's own LocalCluster.
+    gm = execute("generate", generate_stage.run, raw, paths, metrics_dir=lambda c: c.paths.ocp(c.key, write=True))
+    assert gm["n"] == 6 and gm["shards"] == 3 and 0 <= gm["success_rate"] <= 1
+    assert (tmp_path / "data/ocp/nominal/metrics.json").exists()
+    meta = read_parquet(tmp_path / "data/ocp/nominal/meta")
+    assert set(X0_COLUMNS + PARAM_COLUMNS) <= set(meta.columns)
+    assert {"status", "success", "iterations", "solve_time", "cost", "constraint_violation"} <= set(meta.columns)
+
+    fm = execute("filter", filter_stage.run, raw, paths, metrics_dir=lambda c: c.paths.clean(c.key, write=True))
+    out = tmp_path / "data/clean/nominal"
+    rules = pd.read_csv(out / "rules.csv")
+    assert fm["kept"] >= 3, rules
+    assert rules["rejected"].sum() == 6 - fm["kept"] and rules["remaining"].iloc[-1] == fm["kept"]
+    assert fm["n_test"] == 1 and fm["n_train"] == fm["kept"] - 1
+    assert fm["thesis_kept_fraction"] == pytest.approx(5300 / 8000)
+    test_meta, train_meta = read_parquet(out / TEST_META), read_parquet(out / TRAIN_META)
+    assert len(test_meta) == 1 and len(train_meta) == fm["n_train"]
+    assert not set(test_meta["traj_id"]) & set(train_meta["traj_id"])
+    assert set(read_parquet(out / TEST_STEPS)["traj_id"]) == set(test_meta["traj_id"])
+    assert read_parquet(out / TRAIN_STEPS).groupby("traj_id").size().eq(101).all()
+    assert test_meta["success"].all()
+
+
+def test_stage_rejects_an_unknown_set(tmp_path):
+    raw = compose_dict(SMALL + ["key=bogus"])
+    with pytest.raises(ConfigError, match="key"):
+        execute("generate", generate_stage.run, raw, Paths(tmp_path, tmp_path))

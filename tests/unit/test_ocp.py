@@ -1,0 +1,186 @@
+"""The OCP and its solvers: known answers (second transcription, LQR, x0 = 0, bounds,
+consistency with the plant's own RK4) and clear configuration errors."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from rwip.config import ConfigError, compose
+from rwip.ocp import OcpProblem, build_solver, trajectory_cost
+from rwip.ocp.solver import IpoptSolver
+from rwip.plant import Plant, PlantParams
+
+# Horizon 1 s (N = 100) keeps every solve well under a second; one compiled library
+# (cached in RWIP_CACHE / ~/.cache/rwip) serves all tests here and in test_generate.py.
+SHORT = ["ocp.horizon=1.0", "plant.source=config", "tracking.enabled=false"]
+X0S = np.array([[0.3, -0.2, 1.0, -2.0, 100.0, -250.0], [-0.5, 0.4, 3.0, 2.0, -280.0, 50.0]])
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return compose(SHORT)
+
+
+@pytest.fixture(scope="module")
+def problem(cfg):
+    return OcpProblem.from_config(cfg.ocp)
+
+
+@pytest.fixture(scope="module")
+def solver(problem, cfg):
+    return build_solver(problem, cfg.ocp)
+
+
+@pytest.fixture(scope="module")
+def nominal(cfg):
+    return cfg.plant.params.to_params()
+
+
+def test_problem_from_config_is_the_thesis_ocp():
+    cfg = compose([])
+    p = OcpProblem.from_config(cfg.ocp)
+    assert p.n_steps == 400 and p.dt == 0.01
+    assert p.Q == (5e4, 5e4, 500.0, 100.0, 1e-2, 1e-2) and p.R == (1e-5, 1e-5)
+    assert (p.u_max, p.phidot_max) == (3.0, 300.0)
+    assert OcpProblem.from_config(cfg.ocp, horizon=1.0).n_steps == 100
+
+
+def test_optimum_agrees_with_a_second_transcription(problem, nominal):
+    # Fast path: interleaved multiple shooting, Gauss-Newton Hessian, compiled C, LQR
+    # guess. Second: CasADi Opti (x0 a decision variable with an equality), exact
+    # Hessian, CasADi VM, zero guess. Same optimum to 1e-6 relative cost.
+    fast = build_solver(problem, None, tol=1e-8)
+    naive = build_solver(problem, None, solver="opti_naive", tol=1e-8)
+    for x0 in X0S:
+        a, b = fast.solve(x0, nominal), naive.solve(x0, nominal)
+        assert a.success and b.success, (a.status, b.status)
+        assert abs(a.cost - b.cost) <= 1e-6 * b.cost
+        assert np.max(np.abs(a.u - b.u)) < 1e-2  # same currents, not only the same cost
+
+
+def _finite_horizon_lqr_value(problem: OcpProblem, params: PlantParams, x0: np.ndarray) -> float:
+    """x0' P_0 x0 of the Riccati recursion for J = dt (Σ x'Qx + u'Ru + x_N'Qx_N) on the
+    RK4 step's Jacobians at the origin."""
+    F = Plant.casadi_rk4(problem.substeps)
+    x, u = ca.SX.sym("x", 6), ca.SX.sym("u", 2)
+    xn = F(x, u, params.to_vector(), problem.dt)
+    jac = ca.Function("rk4_jacobians", [x, u], [ca.jacobian(xn, x), ca.jacobian(xn, u)])
+    a, b = (np.array(m) for m in jac(np.zeros(6), np.zeros(2)))
+    q, r = problem.dt * np.diag(problem.Q), problem.dt * np.diag(problem.R)
+    p = q.copy()
+    for _ in range(problem.n_steps):
+        k = np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a)
+        p = q + a.T @ p @ (a - b @ k)
+    return float(x0 @ p @ x0)
+
+
+def test_tiny_initial_state_cost_is_the_finite_horizon_lqr_cost(problem, nominal):
+    x0 = 1e-4 * np.array([1.0, -1.0, 2.0, 1.0, 50.0, -50.0])
+    # The cost is ~1e-4 here: scale the objective up so tol acts on it as on the thesis's.
+    res = IpoptSolver(problem, tol=1e-10, obj_scale=1e3).solve(x0, nominal)
+    assert res.success
+    assert np.abs(res.u).max() < 0.5 * problem.u_max  # bounds inactive: a linear problem
+    lqr = _finite_horizon_lqr_value(problem, nominal, x0)
+    assert res.cost == pytest.approx(lqr, rel=1e-5)
+
+
+def test_zero_initial_state_gives_zero_current(solver, nominal):
+    res = solver.solve(np.zeros(6), nominal)
+    assert res.success
+    assert np.abs(res.u).max() < 1e-8 and np.abs(res.x).max() < 1e-8 and res.cost < 1e-10
+
+
+def test_bounds_hold_and_the_wheel_limit_is_active(solver, problem, nominal):
+    for x0 in X0S:
+        res = solver.solve(x0, nominal)
+        assert res.success
+        assert np.abs(res.u).max() <= problem.u_max + 1e-7
+        assert np.abs(res.x[1:, 4:6]).max() <= problem.phidot_max + 1e-6
+        assert res.constraint_violation < 1e-5  # the projection onto the bounds leaves gaps ~1e-8·300
+    # From -280 rad/s the optimum runs a wheel on its limit: the bound is binding.
+    assert np.abs(res.x[1:, 4:6]).max() > problem.phidot_max - 1e-3
+
+
+@pytest.mark.parametrize("perturbed", [False, True])
+def test_trajectory_is_the_plants_rk4_rollout_of_its_currents(solver, problem, nominal, perturbed):
+    params = nominal.perturbed(0.3, 0.8, 1.2, holder_height=0.31) if perturbed else nominal
+    x0 = X0S[0]
+    res = solver.solve(x0, params)
+    assert res.success
+    plant = Plant(params)
+    x = x0.copy()
+    sim = [x]
+    for k in range(problem.n_steps):
+        x = plant.step(x, res.u[k], problem.dt)
+        sim.append(x)
+    sim = np.array(sim)
+    scale = np.maximum(np.abs(res.x).max(axis=0), 1.0)
+    assert np.max(np.abs(sim - res.x) / scale) < 1e-6
+    assert res.x.shape == (problem.n_steps + 1, 6) and res.u.shape == (problem.n_steps, 2)
+    assert res.cost == trajectory_cost(res.x, res.u, problem.Q, problem.R, problem.dt)
+
+
+def test_plant_parameters_are_solver_parameters(solver, nominal):
+    # One solver: a heavier, softer plant gives a different (here larger) optimum.
+    x0 = X0S[1]
+    heavy = nominal.perturbed(0.3, 0.8, 1.0, holder_height=0.31)
+    a, b = solver.solve(x0, nominal), solver.solve(x0, heavy)
+    assert a.success and b.success and b.cost > a.cost * 1.01
+
+
+def test_failed_solve_is_returned_not_raised(problem, nominal):
+    res = build_solver(problem, None, max_iter=2, fallback="none").solve(X0S[0], nominal)
+    assert not res.success and res.status == "Maximum_Iterations_Exceeded" and res.iterations == 2
+    assert res.x.shape == (problem.n_steps + 1, 6) and np.isfinite(res.cost) and not res.fallback
+
+
+def test_exact_hessian_fallback_finishes_an_unconverged_gauss_newton_solve(solver, problem, nominal):
+    # Stop Gauss-Newton after 3 iterations: the structured exact Hessian must take over
+    # from that iterate and reach the same optimum.
+    cut = IpoptSolver(problem, fallback="exact", gn_max_iter=3)
+    ref = solver.solve(X0S[1], nominal)
+    res = cut.solve(X0S[1], nominal)
+    assert res.fallback and res.success and res.iterations > 3
+    assert res.cost == pytest.approx(ref.cost, rel=1e-6)
+    exact = build_solver(problem, None, solver="ipopt_exact").solve(X0S[1], nominal)
+    assert exact.success and exact.cost == pytest.approx(ref.cost, rel=1e-6)
+
+
+def test_explicit_guess_is_accepted_and_checked(solver, problem, nominal):
+    # (Warm starts from an optimum without its multipliers save no IPOPT iterations:
+    # the barrier pushes the point off its active bounds; see docs/ocp.md.)
+    cold = solver.solve(X0S[0], nominal)
+    warm = solver.solve(X0S[0], nominal, guess=(cold.x, cold.u))
+    assert warm.success and warm.cost == pytest.approx(cold.cost, rel=1e-6)
+    with pytest.raises(ValueError, match="guess"):
+        solver.solve(X0S[0], nominal, guess=(cold.x[:-1], cold.u))
+
+
+@pytest.mark.parametrize(
+    "overrides, key",
+    [
+        (["ocp.horizon=1.005"], "ocp.horizon"),
+        (["ocp.solver=snopt"], "ocp.solver"),
+        (["ocp.u_max=-1"], "ocp.u_max"),
+        (["sampling.perturbation.mass_frac=[0.3,0.1]"], "sampling.perturbation.mass_frac"),
+        (["sampling.perturbation.spring_scale=[1.0,0.8]"], "sampling.perturbation.spring_scale"),
+        (["filter.test_size=0"], "filter.test_size"),
+        (["parallel.n_workers=0"], "parallel.n_workers"),
+    ],
+)
+def test_bad_configuration_names_the_key(overrides, key):
+    with pytest.raises(ConfigError) as err:
+        compose(overrides)
+    msg = str(err.value)
+    assert "\n" not in msg and key in msg
+
+
+def test_problem_and_builder_errors_name_the_key():
+    with pytest.raises(ConfigError, match="ocp.horizon"):
+        OcpProblem(horizon=1.005, dt=0.01)
+    with pytest.raises(ConfigError, match="ocp.solver"):
+        build_solver(OcpProblem(horizon=0.1), None, solver="fatropp")
+    with pytest.raises(ConfigError, match="ocp.guess"):
+        build_solver(OcpProblem(horizon=0.1), None, guess="random")
