@@ -29,6 +29,7 @@ stages:
       - data/sysid_record/records.json
       - src/rwip/rig
       - src/rwip/plant
+      - src/rwip/thesis.py
       - src/rwip/report/thesis_values.yaml
       - src/rwip/stages/identify.py
     params: [plant.params, rig.sysid]
@@ -53,6 +54,7 @@ stages:
         - src/rwip/data/shards.py
         - src/rwip/data/trajectories.py
         - src/rwip/parallel.py
+        - src/rwip/evaluation/success.py
         - src/rwip/stages/generate.py
       # Not `parallel`: the data do not depend on the worker count or the cluster.
       params:
@@ -80,6 +82,8 @@ stages:
         - data/ocp/${item}/meta
         - src/rwip/data
         - src/rwip/evaluation/success.py
+        - src/rwip/thesis.py
+        - src/rwip/report/thesis_values.yaml
         - src/rwip/stages/filter.py
       params:
         - filter
@@ -131,7 +135,7 @@ stages:
         - models/${key}/policy.json
         - models/${key}/scaling.json
         - models/${key}/config.yaml
-        - models/${key}/checkpoint.pt: {persist: true, cache: false}
+        - models/${key}/checkpoint.pt: {persist: true}
       metrics:
         - models/${key}/metrics.json: {cache: false}
       plots:
@@ -178,6 +182,7 @@ stages:
       - src/rwip/policies
       - src/rwip/evaluation/success.py
       - src/rwip/ocp/cost.py
+      - src/rwip/thesis.py
       - src/rwip/report/thesis_values.yaml
       - src/rwip/stages/rig_trials.py
     params: [plant, rig, ocp.Q, ocp.R, ocp.dt, evaluate.success, evaluate.roles]
@@ -217,6 +222,7 @@ stages:
       - data/rig_trials/table_4_6.json
       - data/rig_trials/figures
       - src/rwip/report
+      - src/rwip/thesis.py
       - src/rwip/ocp/cost.py          # its docstring is the cost definition in Methods
       - src/rwip/evaluation/stats.py
       - src/rwip/evaluation/figures.py

@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -18,15 +17,16 @@ import pyarrow.parquet as pq
 import pytest
 import yaml
 
-from rwip.paths import project_root
+from rwip.workspace import copy_worktree
 
 pytestmark = pytest.mark.integration
 
-REPO = project_root()
 
 
-def _env() -> dict[str, str]:
+def _env(root: Path | None = None) -> dict[str, str]:
     env = dict(os.environ)
+    if root is not None:  # run the copy's code, not the editable install's
+        env["PYTHONPATH"] = str(root / "src") + os.pathsep + env.get("PYTHONPATH", "")
     env["PATH"] = str(Path(sys.executable).parent) + os.pathsep + env.get("PATH", "")
     env.pop("MLFLOW_TRACKING_URI", None)  # the embedded store inside the copy
     env["RWIP_TQDM_DISABLE"] = "1"
@@ -34,27 +34,17 @@ def _env() -> dict[str, str]:
 
 
 def sh(args: list[str], cwd: Path, timeout: float = 900) -> subprocess.CompletedProcess:
-    res = subprocess.run(args, cwd=cwd, env=_env(), capture_output=True, text=True, timeout=timeout)
+    res = subprocess.run(args, cwd=cwd, env=_env(cwd), capture_output=True, text=True, timeout=timeout)
     if res.returncode != 0:
         raise AssertionError(f"{' '.join(args)} failed ({res.returncode}):\n{res.stdout[-4000:]}\n{res.stderr[-4000:]}")
     return res
-
-
-def copy_repo(dest: Path) -> None:
-    files = subprocess.run(["git", "ls-files", "-co", "--exclude-standard", "-z"], cwd=REPO,
-                           capture_output=True, text=True, check=True).stdout.split("\0")
-    for rel in filter(None, files):
-        src = REPO / rel
-        if src.is_file():
-            (dest / rel).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(src, dest / rel)
 
 
 @pytest.fixture(scope="module")
 def pipeline(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("pipeline") / "rwip"
     root.mkdir()
-    copy_repo(root)
+    copy_worktree(root)
     sh(["git", "init", "-q"], root)
     sh(["git", "config", "user.email", "ci@example.invalid"], root)
     sh(["git", "config", "user.name", "ci"], root)
@@ -63,6 +53,9 @@ def pipeline(tmp_path_factory) -> Path:
     sh(["git", "add", "-A"], root)
     sh(["git", "commit", "-qm", "fresh clone at scale=quick"], root)
     sh(["dvc", "repro"], root, timeout=1200)
+    # As a user would: commit the lock file and the git-tracked metrics and plots.
+    sh(["git", "add", "-A"], root)
+    sh(["git", "commit", "-qm", "dvc repro at scale=quick"], root)
     return root
 
 

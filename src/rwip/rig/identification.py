@@ -39,7 +39,7 @@ import scipy.optimize
 from rwip.plant.params import PARAM_NAMES, PlantParams
 from rwip.plant.plant import Plant
 from rwip.policies.base import Policy, ZeroPolicy
-from rwip.rig import thesis
+from rwip import thesis
 from rwip.rig.base import StateEstimator
 from rwip.rig.config import SysidSection
 from rwip.rig.episode import EpisodeLog, read_episode, run_episode
@@ -422,7 +422,7 @@ def table_4_1(ident: Identification, truth: dict[str, float] | None = None) -> p
     ``identified`` holds the fitted value where one was fitted and otherwise the
     value used (``source`` says which: ``fit`` or ``CAD``); ``truth`` the twin's true
     value where the records came from the twin (NaN on the real rig); ``thesis`` the
-    thesis's Table 4.1 (``src/rwip/report/thesis_values.yaml``, :mod:`rwip.rig.thesis`).
+    thesis's Table 4.1 (``src/rwip/report/thesis_values.yaml``, :mod:`rwip.thesis`).
     """
     fitted = ident.identified()
     stderr = {**ident.free.stderr, **{f"b_w{s.wheel + 1}": s.b_w_stderr for s in ident.spindown}}

@@ -31,7 +31,7 @@ from rwip.paths import Paths
 from rwip.plant.params import PlantParams
 from rwip.plant.plant import Plant
 from rwip.policies.base import Policy, ZeroPolicy, lqr_policy
-from rwip.rig import thesis
+from rwip import thesis
 from rwip.rig.base import StateEstimator
 from rwip.rig.episode import FINAL_REASONS, EpisodeLog, read_episode, run_episode
 from rwip.rig.safety import SafeRig
@@ -256,7 +256,9 @@ def table_4_6(results: pd.DataFrame, policies: list[str], roles: Mapping[str, st
 def figure_name(name: str, mass_g: int, roles: Mapping[str, str]) -> str:
     """File name of a trial figure: the thesis's number where it has one — the nominal
     NN Figs 4-10..4-13, the robust NN 4-14..4-17, for 0, 100, 200, 300 g."""
-    thesis_masses = (0, 100, 200, 300)
+    from rwip.thesis import thesis_values
+
+    thesis_masses = tuple(thesis_values()["table_4_5"]["masses_g"])
     role = roles.get(name)
     if role in THESIS_ROLES and mass_g in thesis_masses:
         return f"fig_4_{10 + 4 * THESIS_ROLES.index(role) + thesis_masses.index(mass_g)}_{name}_{mass_g}g.png"

@@ -24,8 +24,13 @@ from rwip.stages.generate import set_name
 
 log = logging.getLogger("rwip.filter")
 
-#: The thesis's clean counts out of the generated ones (§4.2.1).
-THESIS_KEPT: dict[str, tuple[int, int]] = {"nominal": (5300, 8000), "perturbed": (8000, 15000)}
+
+def thesis_kept(name: str) -> tuple[int, int] | None:
+    """The thesis's (kept, generated) counts of a set (§4.2.1), from its published values."""
+    from rwip.thesis import thesis_values
+
+    counts = thesis_values()["data_counts"].get(name)
+    return (int(counts["kept"]), int(counts["generated"])) if counts else None
 
 
 def run(ctx: StageContext) -> dict[str, Any]:
@@ -58,8 +63,8 @@ def run(ctx: StageContext) -> dict[str, Any]:
         "rejected": {r["rule"]: int(r["rejected"]) for r in result.table.to_dict("records")},
         "failed_alone": {r["rule"]: int(r["failed_alone"]) for r in result.table.to_dict("records")},
     }
-    if name in THESIS_KEPT:
-        tk, tn = THESIS_KEPT[name]
+    if (published := thesis_kept(name)) is not None:
+        tk, tn = published
         metrics.update(thesis_kept=tk, thesis_n=tn, thesis_kept_fraction=tk / tn)
     log.info("filter@%s: kept %d of %d (%.1f %%%s); train %d, test %d; rejected %s", name, kept, len(meta),
              100 * metrics["kept_fraction"],

@@ -1,6 +1,6 @@
-"""The thesis's published rig numbers (Tables 4.1, 4.5, 4.6), read from the project's one
-hand-typed source, ``src/rwip/report/thesis_values.yaml``, so the rig's tables and
-the report can never disagree about what the thesis printed."""
+"""The thesis's published numbers, read from the project's one hand-typed source,
+``src/rwip/report/thesis_values.yaml``, so that no stage, table or report keeps a second
+copy of what the thesis printed."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from typing import Any
 import yaml
 
 #: ``src/rwip/report/thesis_values.yaml``.
-THESIS_VALUES = Path(__file__).resolve().parents[1] / "report" / "thesis_values.yaml"
+THESIS_VALUES = Path(__file__).resolve().parent / "report" / "thesis_values.yaml"
 
 
 @functools.lru_cache(maxsize=1)

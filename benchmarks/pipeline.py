@@ -1,0 +1,96 @@
+"""Wall time of a whole `dvc repro`, per stage, in a fresh copy of the project.
+
+    python benchmarks/pipeline.py                 # scale=quick, and a linear projection to scale=thesis
+    python benchmarks/pipeline.py --scale thesis  # the real thing (hours on two cores)
+
+Each stage's `metrics.json` carries its own `wall_time_s`. For a quick run, the thesis
+column scales each stage by the ratio of the counts that drive it (trajectories,
+trajectories × epochs, test trajectories, trials); fixed start-up costs are scaled
+too, so the projection errs on the long side. Figures go to reports/benchmarks.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import yaml
+
+from rwip.benchmarking import machine_line, update_section
+from rwip.config.load import compose_dict
+from rwip.workspace import copy_worktree
+
+
+def stage_factor(stage: str, quick: dict, thesis: dict) -> float:
+    """How much more work ``stage`` does at thesis scale than at quick scale."""
+    name, _, key = stage.partition("@")
+    if name in ("generate", "filter"):
+        return thesis["sampling"]["sets"][key]["n"] / quick["sampling"]["sets"][key]["n"]
+    if name == "train":
+        def work(c):
+            job = c["train"]["jobs"][key]
+            return (job["nominal"] + job["perturbed"]) * c["train"]["epochs"]
+        return work(thesis) / work(quick)
+    if name == "evaluate":
+        return thesis["evaluate"]["n_test"] / quick["evaluate"]["n_test"]
+    if name == "rig_trials":
+        return thesis["rig"]["trials"]["n_positions"] / quick["rig"]["trials"]["n_positions"]
+    if name == "sysid_record":
+        s = lambda c: c["rig"]["sysid"]["duration"] * 2 + c["rig"]["sysid"]["spindown_time"] * 2  # noqa: E731
+        return s(thesis) / s(quick)
+    return 1.0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scale", default="quick", choices=["quick", "thesis"])
+    args = ap.parse_args()
+    env = dict(os.environ)
+    env["PATH"] = str(Path(sys.executable).parent) + os.pathsep + env["PATH"]
+    env.pop("MLFLOW_TRACKING_URI", None)
+    with tempfile.TemporaryDirectory(prefix="rwip-bench-") as tmp:
+        root = copy_worktree(Path(tmp) / "rwip")
+        env["PYTHONPATH"] = str(root / "src")
+        run = lambda *a: subprocess.run(a, cwd=root, env=env, check=True, capture_output=True, text=True)  # noqa: E731
+        run("git", "init", "-q")
+        (root / "params.yaml").write_text(yaml.safe_dump(compose_dict([f"scale={args.scale}"]), sort_keys=False))
+        t0 = time.perf_counter()
+        run("dvc", "repro")
+        total = time.perf_counter() - t0
+        lock = yaml.safe_load((root / "dvc.lock").read_text())["stages"]
+        times = {}
+        for stage, entry in lock.items():
+            for m in entry.get("outs", []):
+                if m["path"].endswith("metrics.json"):
+                    times[stage] = json.loads((root / m["path"]).read_text()).get("wall_time_s")
+    quick, thesis = compose_dict(["scale=quick"]), compose_dict(["scale=thesis"])
+    rows = ["| stage | wall time (s) | " + ("projected at scale=thesis (min) |" if args.scale == "quick" else ""),
+            "|---|---|" + ("---|" if args.scale == "quick" else "")]
+    projected = 0.0
+    for stage in lock:
+        t = times.get(stage)
+        if args.scale == "quick" and t is not None:
+            p = t * stage_factor(stage, quick, thesis) / 60
+            projected += p
+            rows.append(f"| {stage} | {t:.1f} | {p:.1f} |")
+        else:
+            rows.append(f"| {stage} | {t if t is not None else 'n/a'} |")
+    rows.append(f"| **whole `dvc repro`** (incl. DVC and start-up) | **{total:.0f}** | "
+                + (f"**{projected:.0f}** |" if args.scale == "quick" else ""))
+    md = "\n".join([
+        f"## Pipeline: `dvc repro` at scale={args.scale} (`python benchmarks/pipeline.py`)", "",
+        machine_line(), "", *rows, "",
+        "Goal (issue 'pipeline'): the whole thesis-scale `dvc repro` in ≤ 60 min on this 2-core machine.",
+    ])
+    update_section(f"pipeline_{args.scale}", md)
+    print(md)
+
+
+if __name__ == "__main__":
+    main()
