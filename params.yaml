@@ -52,6 +52,7 @@ ocp:
   max_cpu_time: 120.0
   compile: true
   guess: lqr
+  fallback: exact
 sampling:
   seed: 20240601
   theta_max: 0.7853981633974483
@@ -100,6 +101,8 @@ model:
     - 128
     dropout: 0.0
     window: 10
+    mode: stateful
+    chunk: 100
   lstm:
     hidden: 128
     layers: 2
@@ -109,6 +112,8 @@ model:
     dropout: 0.25
     window: 10
     with_currents: false
+    mode: stateful
+    chunk: 100
 train:
   optimizer: rmsprop
   lr: 0.0008
@@ -155,6 +160,7 @@ evaluate:
     n_traj: 20
     horizon: 1.0
     recompute_every: 1
+    max_cpu_time: 2.0
   roles:
     nominal_nn: fnn_nominal
     rnn_nn: rnn_nominal

@@ -83,7 +83,7 @@ def main(n: int = 500, loop_traj: int = 50, mpc_traj: int = 2) -> str:
         policies = [("free (zero current)", ZeroPolicy()), ("LQR", lqr),
                     (f"FNN 3×128, PyTorch eager ({fnn_kind})", fnn),
                     (f"FNN 3×128, ONNX Runtime ({fnn_kind})", fnn_onnx),
-                    (f"LSTM 2×128 window 10, ONNX Runtime ({lstm_kind})", lstm)]
+                    (f"LSTM 2×128 {cfg.model.lstm.mode}, ONNX Runtime ({lstm_kind})", lstm)]
         rollout(lqr, x0[:2], params[:2], settings, plant)  # load the compiled batch maps once
         for label, pol in policies:
             batched = min(_timed(lambda: rollout(pol, x0, params, settings, plant)) for _ in range(2))

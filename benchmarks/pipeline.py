@@ -27,35 +27,49 @@ from rwip.config.load import compose_dict
 from rwip.workspace import copy_worktree
 
 
-def stage_factor(stage: str, quick: dict, thesis: dict) -> float:
-    """How much more work ``stage`` does at thesis scale than at quick scale."""
+def projected_s(stage: str, wall: float, metrics: dict, quick: dict, thesis: dict) -> float:
+    """Seconds ``stage`` would take at thesis scale, from its quick-scale run.
+
+    The part that grows with the work (solving, training, rollouts) is scaled by the
+    ratio of the counts that drive it; the rest (imports, compiling, exporting, MLflow)
+    is kept as measured.
+    """
     name, _, key = stage.partition("@")
-    if name in ("generate", "filter"):
-        return thesis["sampling"]["sets"][key]["n"] / quick["sampling"]["sets"][key]["n"]
+    if name == "generate":
+        ratio = thesis["sampling"]["sets"][key]["n"] / quick["sampling"]["sets"][key]["n"]
+        solving = metrics.get("solve_wall_s", wall)
+        return wall - solving + solving * ratio
+    if name == "filter":
+        return wall * thesis["sampling"]["sets"][key]["n"] / quick["sampling"]["sets"][key]["n"]
     if name == "train":
         def work(c):
             job = c["train"]["jobs"][key]
             return (job["nominal"] + job["perturbed"]) * c["train"]["epochs"]
-        return work(thesis) / work(quick)
+        training = metrics.get("train_time_s", wall)
+        return wall - training + training * work(thesis) / work(quick)
     if name == "evaluate":
-        return thesis["evaluate"]["n_test"] / quick["evaluate"]["n_test"]
+        mpc = sum(v.get("rollout_s", 0.0) for v in (metrics.get("mpc_timing") or {}).values())
+        rest = wall - mpc
+        return (rest * thesis["evaluate"]["n_test"] / quick["evaluate"]["n_test"]
+                + mpc * thesis["evaluate"]["mpc"]["n_traj"] / max(1, quick["evaluate"]["mpc"]["n_traj"]))
     if name == "rig_trials":
-        return thesis["rig"]["trials"]["n_positions"] / quick["rig"]["trials"]["n_positions"]
+        return wall * thesis["rig"]["trials"]["n_positions"] / quick["rig"]["trials"]["n_positions"]
     if name == "sysid_record":
         s = lambda c: c["rig"]["sysid"]["duration"] * 2 + c["rig"]["sysid"]["spindown_time"] * 2  # noqa: E731
-        return s(thesis) / s(quick)
-    return 1.0
+        return wall * s(thesis) / s(quick)
+    return wall
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scale", default="quick", choices=["quick", "thesis"])
+    ap.add_argument("--keep", type=Path, help="run in this folder and keep it (to read the report)")
     args = ap.parse_args()
     env = dict(os.environ)
     env["PATH"] = str(Path(sys.executable).parent) + os.pathsep + env["PATH"]
     env.pop("MLFLOW_TRACKING_URI", None)
     with tempfile.TemporaryDirectory(prefix="rwip-bench-") as tmp:
-        root = copy_worktree(Path(tmp) / "rwip")
+        root = copy_worktree(args.keep.resolve() if args.keep else Path(tmp) / "rwip")
         env["PYTHONPATH"] = str(root / "src")
         run = lambda *a: subprocess.run(a, cwd=root, env=env, check=True, capture_output=True, text=True)  # noqa: E731
         run("git", "init", "-q")
@@ -64,11 +78,12 @@ def main() -> None:
         run("dvc", "repro")
         total = time.perf_counter() - t0
         lock = yaml.safe_load((root / "dvc.lock").read_text())["stages"]
-        times = {}
+        times, stage_metrics = {}, {}
         for stage, entry in lock.items():
             for m in entry.get("outs", []):
                 if m["path"].endswith("metrics.json"):
-                    times[stage] = json.loads((root / m["path"]).read_text()).get("wall_time_s")
+                    stage_metrics[stage] = json.loads((root / m["path"]).read_text())
+                    times[stage] = stage_metrics[stage].get("wall_time_s")
     quick, thesis = compose_dict(["scale=quick"]), compose_dict(["scale=thesis"])
     rows = ["| stage | wall time (s) | " + ("projected at scale=thesis (min) |" if args.scale == "quick" else ""),
             "|---|---|" + ("---|" if args.scale == "quick" else "")]
@@ -76,7 +91,7 @@ def main() -> None:
     for stage in lock:
         t = times.get(stage)
         if args.scale == "quick" and t is not None:
-            p = t * stage_factor(stage, quick, thesis) / 60
+            p = projected_s(stage, t, stage_metrics[stage], quick, thesis) / 60
             projected += p
             rows.append(f"| {stage} | {t:.1f} | {p:.1f} |")
         else:

@@ -1,5 +1,6 @@
 """Neural policies: windows line up with training, step-by-step act() equals the
-network on the whole sequence, outputs stay within the current limit."""
+network on the whole sequence (window and stateful modes), outputs stay within the
+current limit."""
 
 from __future__ import annotations
 
@@ -7,10 +8,11 @@ import numpy as np
 import pytest
 import torch
 
-from rwip.data.windows import WindowSet, all_windows, split_by_trajectory, step_features
+from rwip.config import compose
+from rwip.data.windows import SequenceSet, WindowSet, all_windows, split_by_trajectory, step_features
 from rwip.policies.base import Policy
-from rwip.policies.networks import FNN, RecurrentNet, network_from_spec
-from rwip.policies.neural import torch_policy
+from rwip.policies.networks import FNN, RecurrentNet, StatefulRecurrentNet, network_from_config, network_from_spec
+from rwip.policies.neural import StatefulPolicy, torch_policy
 
 
 def _trajectories(rng, b=3, n=25):
@@ -112,3 +114,58 @@ def test_split_never_shares_a_trajectory_and_is_seeded():
     assert not np.array_equal(va, split_by_trajectory(groups, 0.2, seed=4)[1])
     _, va_small = split_by_trajectory(np.array(["a", "a"]), 0.01, seed=0)
     assert len(va_small) == 1  # validation never empty
+
+
+@pytest.mark.parametrize("cell, with_currents", [("lstm", False), ("lstm", True), ("rnn", False)])
+def test_stateful_step_by_step_act_equals_the_full_sequence_forward(rng, cell, with_currents):
+    """The issue's test for the stateful mode: one recurrent step per act() with (h, c)
+    carried equals the network run over the whole sequence from t = 0, to 1e-6 A."""
+    torch.manual_seed(0)
+    x, _ = _trajectories(rng, n=60)
+    net = _scaled(StatefulRecurrentNet(cell, 16, 2, [16, 16], 0.25, with_currents=with_currents), x)
+    policy = torch_policy(net)
+    assert isinstance(policy, StatefulPolicy) and isinstance(policy, Policy)
+    policy.reset(3)
+    u_steps = np.stack([policy.act(x[:, k]) for k in range(x.shape[1] - 1)], axis=1)  # (B, N, 2)
+    # With currents the sequence's "previous currents" are the policy's own outputs.
+    seq = torch.from_numpy(step_features(x, u_steps, with_currents)[:, :-1])
+    with torch.no_grad():
+        u_seq = net(seq).numpy()
+    np.testing.assert_allclose(u_steps, u_seq, atol=1e-6, rtol=0)
+    assert np.abs(u_steps).max() > 0.05  # not a trivially zero network
+    assert np.abs(u_steps[:, 30] - u_steps[:, 29]).max() > 1e-4  # the state changes the output
+    policy.reset(3)  # zeroes the state: the first currents again
+    np.testing.assert_allclose(policy.act(x[:, 0]), u_steps[:, 0], atol=1e-6, rtol=0)
+    assert all(np.abs(s).max() > 0 for s in policy.states)
+    policy.reset(2)
+    assert all(s.shape == (2, 2, 16) and not s.any() for s in policy.states)
+
+
+def test_chunks_with_carried_state_equal_the_whole_sequence(rng):
+    """Truncated-BPTT chunks see the same forward pass as the whole trajectory."""
+    torch.manual_seed(3)
+    x, u = _trajectories(rng, n=50)
+    net = _scaled(StatefulRecurrentNet("lstm", 16, 2, [16], 0.0, with_currents=True), x)
+    seq = SequenceSet.build(x, u, with_currents=True)
+    assert seq.features.shape == (3, 50, 8) and len(seq) == 150
+    np.testing.assert_allclose(seq.features.numpy(), step_features(x, u, True)[:, :50], rtol=1e-6)
+    with torch.no_grad():
+        whole = net(seq.features)
+        state, parts = None, []
+        for c0 in range(0, 50, 17):
+            out, state = net.run(seq.features[:, c0 : c0 + 17], state)
+            parts.append(out)
+    np.testing.assert_allclose(torch.cat(parts, 1).numpy(), whole.numpy(), atol=1e-6, rtol=0)
+
+
+def test_config_mode_picks_the_network_and_spec_round_trips():
+    stateful = network_from_config(compose([]).model, "lstm", 3.0, seed=0)
+    window = network_from_config(compose(["model.lstm.mode=window"]).model, "lstm", 3.0, seed=0)
+    assert isinstance(stateful, StatefulRecurrentNet) and stateful.mode == "stateful"
+    assert isinstance(window, RecurrentNet) and window.mode == "window" and window.window == 10
+    assert isinstance(network_from_config(compose([]).model, "rnn", 3.0), StatefulRecurrentNet)
+    twin = network_from_spec(stateful.spec())
+    assert isinstance(twin, StatefulRecurrentNet) and twin.spec() == stateful.spec()
+    old = dict(window.spec())
+    del old["mode"]  # a spec written before modes existed is a window model
+    assert isinstance(network_from_spec(old), RecurrentNet)

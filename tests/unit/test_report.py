@@ -31,7 +31,7 @@ from rwip.report.build import build_report
 from rwip.report.published import load_published
 from rwip.report.tables import ci_text
 from rwip.rig import identification, trials
-from rwip.rig.thesis import THESIS_VALUES
+from rwip.thesis import THESIS_VALUES
 from rwip.stages import report as stage
 from rwip.stages._app import execute, write_json
 

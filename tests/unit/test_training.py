@@ -13,7 +13,7 @@ import torch
 from rwip.config import ConfigError, compose
 from rwip.config.load import compose_dict
 from rwip.data.trajectories import DataError, read_parquet, write_parquet
-from rwip.data.windows import WindowSet, split_by_trajectory
+from rwip.data.windows import SequenceSet, WindowSet, split_by_trajectory
 from rwip.paths import Paths
 from rwip.policies.exported import load_policy
 from rwip.training import FitSettings, build_network, evaluate_loss, fit, train_job
@@ -47,35 +47,44 @@ def root(cfg, tmp_path_factory):
     return root
 
 
-def _lqr_windows(cfg, window, with_currents, n=40, seed=5):
+def _lqr_data(cfg, net, n=40, seed=5):
+    """Train/validation data for ``net``: windows, or whole trajectories for a stateful net."""
     x, u, _ = lqr_rollouts(cfg, n, 1.0, seed=seed)
     tr, va = split_by_trajectory(np.zeros(n), 0.2, seed=0)
-    return (WindowSet.build(x[tr], u[tr], window, with_currents), WindowSet.build(x[va], u[va], window, with_currents))
+    if net.mode == "stateful":
+        return SequenceSet.build(x[tr], u[tr], net.with_currents), SequenceSet.build(x[va], u[va], net.with_currents)
+    return (WindowSet.build(x[tr], u[tr], net.window, net.with_currents),
+            WindowSet.build(x[va], u[va], net.window, net.with_currents))
 
 
-@pytest.mark.parametrize("arch, epochs", [("fnn", 25), ("lstm", 8)])
-def test_networks_learn_an_lqr_law(cfg, arch, epochs):
+@pytest.mark.parametrize("arch, epochs, mode, chunk", [("fnn", 25, None, 0), ("lstm", 8, "window", 0),
+                                                        ("lstm", 8, "stateful", 25)])
+def test_networks_learn_an_lqr_law(cfg, arch, epochs, mode, chunk):
     over = ["model.lstm.hidden=32", "model.lstm.head=[32,32]", "model.lstm.window=3", "model.lstm.dropout=0.0",
-            "model.fnn.hidden=[64,64,64]"]
+            "model.fnn.hidden=[64,64,64]", *([f"model.lstm.mode={mode}"] if mode else [])]
     c = compose(SHRINK + over)
     net = build_network(c, arch)
-    train, val = _lqr_windows(c, net.window, net.with_currents)
+    assert net.mode == (mode or "window")
+    train, val = _lqr_data(c, net)
     net.set_scaling(*train.feature_stats())
-    result = fit(net, train, val, FitSettings(lr=3e-3, epochs=epochs, batch_size=64, progress=False))
+    result = fit(net, train, val, FitSettings(lr=3e-3, epochs=epochs, batch_size=64, chunk=chunk, progress=False))
     assert result.initial_val_loss > 0.5  # the LQR currents are large (A²)
     assert result.best_val_loss < 0.1 * result.initial_val_loss
     net.load_state_dict(result.best_state)
     assert evaluate_loss(net, val) == pytest.approx(result.best_val_loss, rel=1e-6)
 
 
-def test_same_seed_same_weights_and_resume_continues_exactly(cfg, tmp_path):
-    train, val = _lqr_windows(cfg, 4, False, n=10)
+@pytest.mark.parametrize("mode", ["window", "stateful"])
+def test_same_seed_same_weights_and_resume_continues_exactly(cfg, tmp_path, mode):
+    over = [f"model.lstm.mode={mode}"]
+    train, val = _lqr_data(cfg, build_network(compose(SHRINK + over), "lstm"), n=10)
 
     def run(epochs, seed=0, ckpt=None):
-        c = compose(SHRINK + [f"train.seed={seed}"])
+        c = compose(SHRINK + over + [f"train.seed={seed}"])
         net = build_network(c, "lstm")
         net.set_scaling(*train.feature_stats())
-        fit(net, train, val, FitSettings(epochs=epochs, batch_size=64, seed=seed, progress=False),
+        # stateful: 2 trajectories × 4 chunks of 30 steps per batch (state carried across chunks)
+        fit(net, train, val, FitSettings(epochs=epochs, batch_size=64, seed=seed, chunk=30, progress=False),
             checkpoint=ckpt, config_hash="h")
         return net.state_dict()
 
@@ -87,6 +96,20 @@ def test_same_seed_same_weights_and_resume_continues_exactly(cfg, tmp_path):
     run(1, ckpt=ckpt)  # "killed" after epoch 1
     resumed = run(3, ckpt=ckpt)  # continues with epochs 2 and 3
     assert all(torch.equal(a[k], resumed[k]) for k in a)
+
+
+def test_sequence_batches_keep_about_batch_size_samples_per_step(cfg):
+    from rwip.training.loop import sequence_plan
+
+    x, u, _ = lqr_rollouts(cfg, 3, 4.0, seed=0)
+    seq = SequenceSet.build(x, u, False)
+    assert seq.n_steps == 400 and len(seq) == 1200
+    assert sequence_plan(seq, FitSettings(batch_size=2048, chunk=100)) == (20, 100, 4)
+    assert sequence_plan(seq, FitSettings(batch_size=2048, chunk=0)) == (5, 400, 1)  # whole trajectories
+    assert sequence_plan(seq, FitSettings(batch_size=64, chunk=150)) == (1, 150, 3)  # last chunk shorter
+    window_net = build_network(compose(SHRINK + ["model.lstm.mode=window"]), "lstm")
+    with pytest.raises(TypeError, match="window-mode network trains on WindowSet"):
+        fit(window_net, seq, seq, FitSettings(epochs=1, progress=False))
 
 
 def test_job_reads_the_first_trajectories_of_each_set(cfg, root, caplog):
@@ -136,9 +159,14 @@ def test_stage_writes_the_model_folder_and_resumes(cfg, root, tmp_path):
     rows = list(csv.DictReader((out / "curve.csv").open()))
     assert [int(r["epoch"]) for r in rows] == [1, 2]
     assert json.loads((out / "metrics.json").read_text())["best_val_loss"] == pytest.approx(metrics["best_val_loss"])
+    assert metrics["mode"] == "stateful"  # the default for lstm_robust
+    meta = json.loads((out / "policy.json").read_text())
+    assert meta["mode"] == "stateful" and meta["state"]["names"] == ["h", "c"]
+    assert max(metrics["parity_onnx"], metrics["parity_torchscript"]) < 1e-5
     policy = load_policy(out)
     policy.reset(2)
     assert policy.act(np.zeros((2, 6))).shape == (2, 2)
+    assert [s.shape for s in policy.states] == [(2, 2, 16)] * 2  # (L, B, H) carried
     again = execute("train", run, raw, paths)  # finished work is kept, not redone
     assert again["resumed_from_epoch"] == 2 and again["best_val_loss"] == metrics["best_val_loss"]
 

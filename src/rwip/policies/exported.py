@@ -9,11 +9,18 @@ The export contract (one model folder, ``models/<name>/``)::
     policy.onnx   ONNX (opset 18)
     scaling.json  the input mean/std and output scale, readable
 
-TorchScript and ONNX take the *raw* window ``x: (B, W, F) float32`` (rad, rad/s, A;
-newest step last, see :mod:`rwip.policies.networks`) and return ``u: (B, 2) float32``
-in A within ±i_max: the scaling and saturation are inside the graph. A runtime outside
-Python needs only the ``.onnx`` file and ``window``/``features`` from ``policy.json``;
-it keeps the last W steps itself, padding with the first state at start.
+``policy.json`` ``mode`` says which of two contracts the files follow (the scaling and
+saturation are inside the graph in both; raw units in, A out within ±i_max):
+
+``window`` (FNN, window RNN/LSTM)
+    ``x: (B, W, F) float32 -> u: (B, 2) float32``; newest step last (see
+    :mod:`rwip.policies.networks`). A runtime keeps the last W steps itself, padding
+    with the first state at start.
+``stateful`` (stateful RNN/LSTM)
+    The single-step cell ``(x (B, F), h (L, B, H), c (L, B, H)) -> (u (B, 2), h_out,
+    c_out)`` (an RNN has no ``c``/``c_out``), float32. A runtime zeroes h, c at episode
+    start and feeds each step's ``h_out``, ``c_out`` back as the next step's ``h``, ``c``;
+    ``policy.json`` ``state`` gives their names and shapes.
 """
 
 from __future__ import annotations
@@ -30,8 +37,17 @@ from typing import Any, Literal
 import numpy as np
 import torch
 
-from rwip.policies.neural import OnnxRunner, TorchRunner, WindowPolicy
-from rwip.policies.networks import PolicyNet, feature_names, network_from_spec
+from rwip.policies.base import Policy
+from rwip.policies.neural import (
+    EagerStepRunner,
+    OnnxRunner,
+    OnnxStepRunner,
+    StatefulPolicy,
+    TorchRunner,
+    TorchStepRunner,
+    WindowPolicy,
+)
+from rwip.policies.networks import PolicyNet, StatefulRecurrentNet, feature_names, network_from_spec
 
 log = logging.getLogger(__name__)
 
@@ -58,9 +74,11 @@ def _atomic(path: Path, write) -> None:
     os.replace(tmp, path)
 
 
-def _export_onnx(net: PolicyNet, example: torch.Tensor, path: Path) -> None:
+def _export_onnx(module: torch.nn.Module, example: tuple[torch.Tensor, ...], path: Path,
+                 input_names: list[str], output_names: list[str], batch_axes: dict[str, int]) -> None:
+    """Export ``module`` with the dynamo exporter; ``batch_axes`` names each input's batch axis."""
     # torch 2.13: the dynamo exporter (torch.export + onnxscript) is the supported one;
-    # the batch dimension stays dynamic, the window length is fixed by the model.
+    # the batch dimension stays dynamic, every other one is fixed by the model.
     batch = torch.export.Dim("batch", min=1, max=1 << 20)
     # The exporter and onnxscript log every pass at INFO: keep the stage's log readable.
     loggers = [logging.getLogger(n) for n in ("torch.onnx", "onnxscript", "onnx_ir")]
@@ -71,8 +89,8 @@ def _export_onnx(net: PolicyNet, example: torch.Tensor, path: Path) -> None:
         with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
             warnings.simplefilter("ignore")
             program = torch.onnx.export(
-                net, (example,), input_names=["x"], output_names=["u"], opset_version=ONNX_OPSET,
-                dynamo=True, dynamic_shapes={"window": {0: batch}}, verbose=False,
+                module, example, input_names=input_names, output_names=output_names, opset_version=ONNX_OPSET,
+                dynamo=True, dynamic_shapes={k: {axis: batch} for k, axis in batch_axes.items()}, verbose=False,
             )
     finally:
         for lg, level in zip(loggers, levels):
@@ -88,11 +106,35 @@ def _quiet_jit(fn, *args, **kwargs):
         return fn(*args, **kwargs)
 
 
-def parity(net: PolicyNet, folder: Path, n: int = 64, seed: int = 0) -> dict[str, float]:
-    """Largest absolute difference (A) of TorchScript and ONNX Runtime vs eager PyTorch
-    on ``n`` random raw windows spread like the training data (mean ± 2 std)."""
+def _random_step(net: StatefulRecurrentNet, n: int, seed: int) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
+    """``n`` random raw steps (mean ± 2 std) and random states: h in (-1, 1) as tanh
+    outputs are, c ~ 2·N(0, 1) (an LSTM cell state is unbounded)."""
     g = torch.Generator().manual_seed(seed)
+    x = net.in_mean + 2 * net.in_std * torch.randn(n, net.n_features, generator=g)
+    h = torch.rand(net.layers, n, net.hidden, generator=g) * 2 - 1
+    states = (h, 2 * torch.randn(net.layers, n, net.hidden, generator=g)) if net.kind == "lstm" else (h,)
+    return x.float(), states
+
+
+def parity(net: PolicyNet, folder: Path, n: int = 64, seed: int = 0) -> dict[str, float]:
+    """Largest absolute difference of TorchScript and ONNX Runtime vs eager PyTorch on
+    ``n`` random raw inputs spread like the training data (mean ± 2 std): windows (A),
+    or for a stateful net one step from random states (currents in A and new states)."""
     net = net.cpu().eval()
+    if net.mode == "stateful":
+        x, states = _random_step(net, n, seed)
+        with torch.inference_mode():
+            u, new = net.step(x, states)
+        ref = [u.numpy(), *(t.numpy() for t in new)]
+        args = (x.numpy(), [t.numpy() for t in states])
+        ts = TorchStepRunner(_quiet_jit(torch.jit.load, str(folder / TORCHSCRIPT)))(*args)
+        ox = OnnxStepRunner(folder / ONNX)(*args)
+
+        def diff(out: tuple[np.ndarray, list[np.ndarray]]) -> float:
+            return float(max(np.abs(a - b).max() for a, b in zip([out[0], *out[1]], ref)))
+
+        return {"parity_torchscript": diff(ts), "parity_onnx": diff(ox)}
+    g = torch.Generator().manual_seed(seed)
     x = net.in_mean + 2 * net.in_std * torch.randn(n, net.window, net.n_features, generator=g)
     with torch.inference_mode():
         ref = net(x).numpy()
@@ -124,12 +166,44 @@ def save_policy(net: PolicyNet, folder: Path, name: str, extra: dict[str, Any] |
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     net = net.cpu().eval()
-    g = torch.Generator().manual_seed(0)
-    example = (net.in_mean + net.in_std * torch.randn(2, net.window, net.n_features, generator=g)).float()
     _atomic(folder / WEIGHTS, lambda tmp: torch.save(net.state_dict(), tmp))
-    scripted = _quiet_jit(torch.jit.script, net)
+    units = "rad, rad/s (states); A (previous currents); raw"
+    out_spec = {"name": "u", "shape": ["batch", 2], "dtype": "float32", "units": "A, within ±i_max"}
+    if net.mode == "stateful":
+        # The exported function is the single-step cell: one recurrent step per control step.
+        module = net.step_cell()
+        x_ex, states_ex = _random_step(net, 2, 0)
+        example = (x_ex, *states_ex)
+        names = list(net.state_names)
+        state_shape = [net.layers, "batch", net.hidden]
+        contract: dict[str, Any] = {
+            "mode": "stateful",
+            "window": None,
+            "inputs": [{"name": "x", "shape": ["batch", net.n_features], "dtype": "float32", "units": units},
+                       *({"name": k, "shape": state_shape, "dtype": "float32"} for k in names)],
+            "outputs_spec": [out_spec, *({"name": f"{k}_out", "shape": state_shape, "dtype": "float32"} for k in names)],
+            "state": {"names": names, "layers": net.layers, "hidden": net.hidden, "shape": state_shape,
+                      "initial": "zeros at episode start; feed each step's <name>_out back as <name>"},
+            "input": {"name": "x", "shape": ["batch", net.n_features], "dtype": "float32", "units": units},
+            "output": out_spec,
+        }
+        onnx_io = (["x", *names], ["u", *(f"{k}_out" for k in names)], {"x": 0, **{k: 1 for k in names}})
+    else:
+        module = net
+        g = torch.Generator().manual_seed(0)
+        example = ((net.in_mean + net.in_std * torch.randn(2, net.window, net.n_features, generator=g)).float(),)
+        contract = {
+            "mode": "window",
+            "window": net.window,
+            "input": {"name": "x", "shape": ["batch", net.window, net.n_features], "dtype": "float32",
+                      "units": units + ", newest step last"},
+            "output": out_spec,
+            "padding": "at episode start the window is filled with the first state and zero previous currents",
+        }
+        onnx_io = (["x"], ["u"], {"window": 0})
+    scripted = _quiet_jit(torch.jit.script, module)
     _atomic(folder / TORCHSCRIPT, lambda tmp: _quiet_jit(torch.jit.save, scripted, str(tmp)))
-    _export_onnx(net, example, folder / ONNX)
+    _export_onnx(module, example, folder / ONNX, *onnx_io)
     scaling = {"features": feature_names(net.with_currents), "mean": net.in_mean.tolist(),
                "std": net.in_std.tolist(), "out_scale": float(net.out_scale)}
     _atomic(folder / SCALING_JSON, lambda tmp: tmp.write_text(json.dumps(scaling, indent=2) + "\n"))
@@ -137,15 +211,11 @@ def save_policy(net: PolicyNet, folder: Path, name: str, extra: dict[str, Any] |
         "format": FORMAT,
         "name": name,
         "kind": net.kind,
-        "window": net.window,
         "with_currents": net.with_currents,
         "features": scaling["features"],
         "outputs": ["i1", "i2"],
         "i_max": float(net.out_scale),
-        "input": {"name": "x", "shape": ["batch", net.window, net.n_features], "dtype": "float32",
-                  "units": "rad, rad/s (states); A (previous currents); raw, newest step last"},
-        "output": {"name": "u", "shape": ["batch", 2], "dtype": "float32", "units": "A, within ±i_max"},
-        "padding": "at episode start the window is filled with the first state and zero previous currents",
+        **contract,
         "arch": net.spec(),
         "scaling": scaling,
         "files": {"weights": WEIGHTS, "torchscript": TORCHSCRIPT, "onnx": ONNX, "scaling": SCALING_JSON},
@@ -165,7 +235,9 @@ def read_meta(path: Path) -> dict[str, Any]:
         meta = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise PolicyFileError(f"cannot read {path}: {exc}") from None
-    missing = [k for k in ("kind", "window", "with_currents") if not isinstance(meta, dict) or k not in meta]
+    required = ("kind", "with_currents", "state") if isinstance(meta, dict) and meta.get("mode") == "stateful" \
+        else ("kind", "window", "with_currents")
+    missing = [k for k in required if not isinstance(meta, dict) or k not in meta]
     if missing:
         raise PolicyFileError(f"{path}: missing key(s) {', '.join(missing)}")
     return meta
@@ -184,7 +256,7 @@ def load_network(folder: Path) -> PolicyNet:
     return net.eval()
 
 
-def load_policy(path: str | Path, backend: Backend | None = None, name: str | None = None) -> WindowPolicy:
+def load_policy(path: str | Path, backend: Backend | None = None, name: str | None = None) -> Policy:
     """Load any exported model as a :class:`~rwip.policies.base.Policy`.
 
     Parameters
@@ -200,8 +272,9 @@ def load_policy(path: str | Path, backend: Backend | None = None, name: str | No
 
     Returns
     -------
-    WindowPolicy
-        ``reset(B)``, ``act(x (B, 6)) -> (B, 2)`` A.
+    WindowPolicy or StatefulPolicy
+        ``reset(B)``, ``act(x (B, 6)) -> (B, 2)`` A, carrying the window or the
+        recurrent state (``policy.json`` ``mode``) whatever the backend.
 
     Raises
     ------
@@ -226,16 +299,23 @@ def load_policy(path: str | Path, backend: Backend | None = None, name: str | No
         backend, target = suffix, path
     if not target.exists():
         raise PolicyFileError(f"policy file not found: {target}")
+    stateful = meta.get("mode", "window") == "stateful"
     try:
         if backend == "onnx":
-            runner = OnnxRunner(target)
+            runner = (OnnxStepRunner if stateful else OnnxRunner)(target)
         elif backend == "torchscript":
-            runner = TorchRunner(_quiet_jit(torch.jit.load, str(target), map_location="cpu"))
+            module = _quiet_jit(torch.jit.load, str(target), map_location="cpu")
+            runner = TorchStepRunner(module) if stateful else TorchRunner(module)
         else:
-            runner = TorchRunner(load_network(folder))
+            net = load_network(folder)
+            runner = EagerStepRunner(net) if stateful else TorchRunner(net)
     except PolicyFileError:
         raise
     except Exception as exc:  # ORT and TorchScript raise their own types for a bad file
         raise PolicyFileError(f"cannot load {target}: {exc}") from None
-    return WindowPolicy(runner, int(meta["window"]), bool(meta["with_currents"]),
-                        name=name or meta.get("name", folder.name), kind=meta["kind"])
+    label = name or meta.get("name", folder.name)
+    if stateful:
+        st = meta["state"]
+        return StatefulPolicy(runner, int(st["layers"]), int(st["hidden"]), len(st["names"]),
+                              bool(meta["with_currents"]), name=label, kind=meta["kind"])
+    return WindowPolicy(runner, int(meta["window"]), bool(meta["with_currents"]), name=label, kind=meta["kind"])

@@ -65,6 +65,14 @@ ERRATA: tuple[tuple[str, str], ...] = (
 )
 
 
+
+def _memory(arch) -> str:
+    """How a recurrent network sees the past (``model.<arch>.mode``)."""
+    if getattr(arch, "mode", "window") == "stateful":
+        chunk = f"trained in {arch.chunk}-step chunks" if arch.chunk else "trained on whole trajectories"
+        return f"stateful (state carried from t = 0, {chunk})"
+    return f"window of the last {arch.window} steps"
+
 def _deg(rad: float) -> float:
     return rad * 180.0 / math.pi
 
@@ -151,9 +159,9 @@ def methods_text(cfg: RwipConfig) -> str:
                if flt.cost_outlier_mad is not None else "no cost-outlier rule. ")
             + f"Then {flt.test_size} clean trajectories per set are held out as the test set (seed {flt.seed}).",
             f"- **Networks** (`model`): FNN hidden {mdl.fnn.hidden} ({mdl.fnn.activation}); RNN "
-            f"{mdl.rnn.layers}×{mdl.rnn.hidden}, head {mdl.rnn.head}, window {mdl.rnn.window}; LSTM "
-            f"{mdl.lstm.layers}×{mdl.lstm.hidden}, head {mdl.lstm.head}, dropout {mdl.lstm.dropout:g}, window "
-            f"{mdl.lstm.window}.",
+            f"{mdl.rnn.layers}×{mdl.rnn.hidden}, head {mdl.rnn.head}, {_memory(mdl.rnn)}; LSTM "
+            f"{mdl.lstm.layers}×{mdl.lstm.hidden}, head {mdl.lstm.head}, dropout {mdl.lstm.dropout:g}, "
+            f"{_memory(mdl.lstm)}.",
             f"- **Evaluation** (`evaluate`): policies {', '.join(ev.policies + ev.extra_policies)} on the first "
             f"{ev.n_test} test trajectories of {', '.join(ev.sets)} (Tables 4.2/4.3: the first {ev.table_n}); "
             f"MPC on the first {ev.mpc.n_traj} with a {ev.mpc.horizon:g} s horizon. Roles: nominal NN = "

@@ -1,6 +1,6 @@
 """The thesis's published numbers, read from ``thesis_values.yaml`` (the one hand-typed source).
 
-Unlike :mod:`rwip.rig.thesis` (cached, fixed path: what the rig's tables use), this
+Unlike :mod:`rwip.thesis` (cached, fixed path: what the rig's tables use), this
 loader takes a path, so a test can point the report at a changed copy and see the
 report change; the default is the same file.
 """
@@ -13,7 +13,7 @@ from typing import Any
 
 import yaml
 
-from rwip.rig.thesis import THESIS_VALUES
+from rwip.thesis import THESIS_VALUES
 
 #: Top-level sections the report reads; a file without one of them is rejected at once,
 #: naming the key, instead of failing halfway through a table.

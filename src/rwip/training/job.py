@@ -23,7 +23,7 @@ import torch
 import yaml
 
 from rwip.config.schema import ConfigError, RwipConfig
-from rwip.data.windows import WindowSet, split_by_trajectory
+from rwip.data.windows import SequenceSet, WindowSet, split_by_trajectory
 from rwip.paths import Paths
 from rwip.policies.exported import save_policy
 from rwip.policies.networks import PolicyNet, network_from_config
@@ -100,9 +100,16 @@ def train_job(
     train_rows, val_rows = split_by_trajectory(data.source, tc.val_fraction, tc.seed)
     train_set, val_set = data.subset(train_rows), data.subset(val_rows)
     net = build_network(cfg, job.arch)
-    train_w = WindowSet.build(train_set.x, train_set.u, net.window, net.with_currents, device)
+    stateful = net.mode == "stateful"
+    # Stateful nets train on whole trajectories (chunked BPTT); the others on windows.
+    chunk = getattr(cfg.model, job.arch).chunk if stateful else 0
+    if stateful:
+        train_w: WindowSet | SequenceSet = SequenceSet.build(train_set.x, train_set.u, net.with_currents, device)
+        val_w: WindowSet | SequenceSet = SequenceSet.build(val_set.x, val_set.u, net.with_currents, device)
+    else:
+        train_w = WindowSet.build(train_set.x, train_set.u, net.window, net.with_currents, device)
+        val_w = WindowSet.build(val_set.x, val_set.u, net.window, net.with_currents, device)
     net.set_scaling(*train_w.feature_stats())
-    val_w = WindowSet.build(val_set.x, val_set.u, net.window, net.with_currents, device)
 
     out = paths.model(name, write=True)
     out.mkdir(parents=True, exist_ok=True)
@@ -111,8 +118,10 @@ def train_job(
         "train": tc.model_dump(exclude={"epochs", "device", "num_threads", "jobs"}),
         "device_type": device.type,
     }
+    if stateful:
+        identity["chunk"] = chunk  # the chunk changes the gradients, so a resume must match it
     settings = FitSettings(optimizer=tc.optimizer, lr=tc.lr, epochs=tc.epochs, batch_size=tc.batch_size,
-                           seed=tc.seed)
+                           seed=tc.seed, chunk=chunk)
     log.info("train@%s: %s on %d + %d trajectories (%d + %d samples), %s", name, job.arch, len(train_rows),
              len(val_rows), len(train_w), len(val_w), device)
 
@@ -137,7 +146,11 @@ def train_job(
         raise RuntimeError(f"{out}: exported model differs from PyTorch by "
                            f"{max(meta['parity_onnx'], meta['parity_torchscript']):.3g} A (export broken)")
 
-    example = val_w.gather(torch.arange(min(4, len(val_w)), device=device))[0].cpu().numpy()
+    if stateful:
+        # The PyTorch flavour logs the whole-sequence forward: (B, T, F) from t = 0 -> (B, T, 2).
+        example = val_w.features[:2, : min(50, val_w.n_steps)].cpu().numpy()
+    else:
+        example = val_w.gather(torch.arange(min(4, len(val_w)), device=device))[0].cpu().numpy()
     tracker.log_torch_model(net.cpu().eval(), f"rwip-{name}", example)
     tracker.log_artifact(out, "model_files")
 
@@ -156,6 +169,7 @@ def train_job(
         "n_traj_nominal": int(np.sum(data.source == "nominal")),
         "n_traj_perturbed": int(np.sum(data.source == "perturbed")),
         "n_samples_train": len(train_w),
+        "mode": net.mode,
         "train_time_s": round(result.train_time_s, 3),
         "samples_per_s": round(result.samples_per_s, 1),
         "export_time_s": round(export_s, 3),

@@ -1,5 +1,15 @@
 """The training loop: mini-batch imitation (MSE on the currents), best checkpoint, resume.
 
+Two kinds of data, one loop. Window samples (:class:`~rwip.data.windows.WindowSet`):
+a mini-batch is ``batch_size`` shuffled (window, current) samples. Whole trajectories
+(:class:`~rwip.data.windows.SequenceSet`, stateful recurrent nets): a mini-batch is
+``max(1, batch_size // chunk)`` shuffled trajectories, run from t = 0 in chunks of
+``chunk`` steps (truncated backpropagation through time) with one optimiser step per
+chunk and the recurrent state carried, detached, into the next chunk of the same
+trajectories. So one optimiser step still sees about ``batch_size`` samples, and every
+time step costs one recurrent step (a window model pays W). The loss is the same
+per-step MSE on the currents in both.
+
 Determinism: the weight initialisation is seeded by the caller, and every epoch seeds
 its own shuffling and dropout from ``(seed, epoch)``, so a run resumed after epoch e
 continues exactly as an uninterrupted one would (on CPU; cuDNN kernels on a GPU are
@@ -25,8 +35,10 @@ from typing import Any, Callable
 import torch
 from tqdm.auto import tqdm
 
-from rwip.data.windows import WindowSet
+from rwip.data.windows import SequenceSet, WindowSet
 from rwip.policies.networks import PolicyNet
+
+Data = WindowSet | SequenceSet
 
 log = logging.getLogger(__name__)
 
@@ -44,6 +56,9 @@ class FitSettings:
     batch_size: int = 2048
     seed: int = 0
     progress: bool = True
+    #: Sequences only: truncated-BPTT chunk in steps (``model.<arch>.chunk``); 0 or
+    #: at least the trajectory length: whole trajectories.
+    chunk: int = 0
 
 
 @dataclass
@@ -104,12 +119,39 @@ def _epoch_seed(seed: int, epoch: int) -> int:
     return (seed * 1_000_003 + epoch * 7919) % (2**63 - 1)
 
 
-def evaluate_loss(net: PolicyNet, data: WindowSet, batch: int = EVAL_BATCH) -> float:
-    """Mean squared error (A²) of ``net`` on every sample of ``data`` (eval mode)."""
+def sequence_plan(data: SequenceSet, settings: FitSettings) -> tuple[int, int, int]:
+    """How an epoch over trajectories is cut.
+
+    Returns
+    -------
+    per_batch : int
+        Trajectories per mini-batch, ``max(1, batch_size // chunk)``.
+    chunk : int
+        Steps per chunk (the whole trajectory when ``settings.chunk`` is 0 or longer).
+    n_chunks : int
+        Chunks per trajectory (optimiser steps per mini-batch).
+    """
+    n = data.n_steps
+    chunk = settings.chunk if 0 < settings.chunk < n else n
+    return max(1, settings.batch_size // chunk), chunk, math.ceil(n / chunk)
+
+
+def evaluate_loss(net: PolicyNet, data: Data, batch: int = EVAL_BATCH) -> float:
+    """Mean squared error (A²) of ``net`` on every sample of ``data`` (eval mode).
+
+    Trajectories (:class:`SequenceSet`) run whole from t = 0, ``batch // N`` at a time.
+    """
     was_training = net.training
     net.eval()
     total = torch.zeros((), dtype=torch.float64, device=data.targets.device)
     with torch.no_grad():
+        if isinstance(data, SequenceSet):
+            rows = max(1, batch // max(1, data.n_steps))
+            for start in range(0, data.n_traj, rows):
+                total += ((net(data.features[start : start + rows]) - data.targets[start : start + rows]) ** 2
+                          ).sum(dtype=torch.float64)
+            net.train(was_training)
+            return float(total) / (2 * len(data))
         for start in range(0, len(data), batch):
             idx = torch.arange(start, min(start + batch, len(data)), device=data.targets.device)
             xb, yb = data.gather(idx)
@@ -139,10 +181,61 @@ def _load_checkpoint(path: Path | None, config_hash: str) -> dict[str, Any] | No
     return ckpt
 
 
+def _window_epoch(net: PolicyNet, train: WindowSet, opt: torch.optim.Optimizer, settings: FitSettings,
+                  gen: torch.Generator, bar) -> torch.Tensor:
+    """One epoch over shuffled window samples; returns the summed squared-error loss · samples."""
+    device = train.targets.device
+    n = len(train)
+    perm = torch.randperm(n, generator=gen).to(device)
+    running = torch.zeros((), dtype=torch.float64, device=device)
+    for i in range(math.ceil(n / settings.batch_size)):
+        idx = perm[i * settings.batch_size : (i + 1) * settings.batch_size]
+        xb, yb = train.gather(idx)
+        loss = torch.mean((net(xb) - yb) ** 2)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        running += loss.detach().double() * len(idx)
+        bar.update(1)
+        if i % 50 == 0:
+            bar.set_postfix(loss=f"{loss.item():.4g}", refresh=False)
+    return running
+
+
+def _sequence_epoch(net: PolicyNet, train: SequenceSet, opt: torch.optim.Optimizer, settings: FitSettings,
+                    gen: torch.Generator, bar) -> torch.Tensor:
+    """One epoch of truncated BPTT over shuffled trajectories (see the module docstring)."""
+    device = train.targets.device
+    per_batch, chunk, _ = sequence_plan(train, settings)
+    perm = torch.randperm(train.n_traj, generator=gen).to(device)
+    running = torch.zeros((), dtype=torch.float64, device=device)
+    i = 0
+    for g0 in range(0, train.n_traj, per_batch):
+        rows = perm[g0 : g0 + per_batch]
+        feats, targets = train.features[rows], train.targets[rows]
+        state = None  # every trajectory starts from the zero state, as after Policy.reset
+        for c0 in range(0, train.n_steps, chunk):
+            u, state = net.run(feats[:, c0 : c0 + chunk], state)
+            yb = targets[:, c0 : c0 + chunk]
+            loss = torch.mean((u - yb) ** 2)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            # Carry the state's values into the next chunk but cut the graph there: the
+            # forward pass is the whole trajectory's, the gradient spans one chunk.
+            state = tuple(t.detach() for t in state)
+            running += loss.detach().double() * (yb.shape[0] * yb.shape[1])
+            bar.update(1)
+            if i % 50 == 0:
+                bar.set_postfix(loss=f"{loss.item():.4g}", refresh=False)
+            i += 1
+    return running
+
+
 def fit(
     net: PolicyNet,
-    train: WindowSet,
-    val: WindowSet,
+    train: Data,
+    val: Data,
     settings: FitSettings,
     checkpoint: Path | None = None,
     config_hash: str = "",
@@ -155,8 +248,9 @@ def fit(
     net : PolicyNet
         Initialised network with its scaling set; trained in place on the data's
         device and left holding the *last* epoch's weights.
-    train, val : WindowSet
-        Samples, on the device to train on.
+    train, val : WindowSet or SequenceSet
+        Samples, on the device to train on: windows for window-mode networks, whole
+        trajectories for :class:`~rwip.policies.networks.StatefulRecurrentNet`.
     settings : FitSettings
     checkpoint : Path, optional
         Checkpoint file, written after every epoch and resumed from when its
@@ -170,6 +264,11 @@ def fit(
     -------
     FitResult
     """
+    mode = getattr(net, "mode", "window")
+    if isinstance(train, SequenceSet) != (mode == "stateful") or type(val) is not type(train):
+        raise TypeError(f"a {mode}-mode network trains on "
+                        f"{'SequenceSet' if mode == 'stateful' else 'WindowSet'} data, got "
+                        f"{type(train).__name__}/{type(val).__name__}")
     device = train.targets.device
     net.to(device)
     opt = make_optimizer(settings.optimizer, net.parameters(), settings.lr)
@@ -190,7 +289,13 @@ def fit(
             on_epoch(entry)
 
     n = len(train)
-    per_epoch = math.ceil(n / settings.batch_size)
+    sequences = isinstance(train, SequenceSet)
+    if sequences:
+        per_batch, _, n_chunks = sequence_plan(train, settings)
+        per_epoch = math.ceil(train.n_traj / per_batch) * n_chunks
+    else:
+        per_epoch = math.ceil(n / settings.batch_size)
+    run_epoch = _sequence_epoch if sequences else _window_epoch
     todo = max(0, settings.epochs - resumed_from)
     bar = tqdm(total=todo * per_epoch, disable=not settings.progress or todo == 0, unit="batch",
                dynamic_ncols=True, mininterval=1.0, smoothing=0.05)
@@ -200,21 +305,9 @@ def fit(
         seed = _epoch_seed(settings.seed, epoch)
         torch.manual_seed(seed)  # dropout masks
         gen = torch.Generator().manual_seed(seed)
-        perm = torch.randperm(n, generator=gen).to(device)
         net.train()
-        running = torch.zeros((), dtype=torch.float64, device=device)
         bar.set_description(f"epoch {epoch}/{settings.epochs}")
-        for i in range(per_epoch):
-            idx = perm[i * settings.batch_size : (i + 1) * settings.batch_size]
-            xb, yb = train.gather(idx)
-            loss = torch.mean((net(xb) - yb) ** 2)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            running += loss.detach().double() * len(idx)
-            bar.update(1)
-            if i % 50 == 0:
-                bar.set_postfix(loss=f"{loss.item():.4g}", refresh=False)
+        running = run_epoch(net, train, opt, settings, gen, bar)
         entry = {"epoch": epoch, "train_loss": float(running) / n, "val_loss": evaluate_loss(net, val),
                  "time_s": time.perf_counter() - t0}
         history.append(entry)
