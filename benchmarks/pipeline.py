@@ -60,47 +60,68 @@ def projected_s(stage: str, wall: float, metrics: dict, quick: dict, thesis: dic
     return wall
 
 
+def stage_times(root: Path) -> tuple[dict[str, float], dict[str, dict]]:
+    """Wall time and metrics of every stage recorded in ``root``'s dvc.lock."""
+    lock = yaml.safe_load((root / "dvc.lock").read_text())["stages"]
+    times, stage_metrics = {}, {}
+    for stage, entry in lock.items():
+        for m in entry.get("outs", []):
+            if m["path"].endswith("metrics.json") and (root / m["path"]).exists():
+                stage_metrics[stage] = json.loads((root / m["path"]).read_text())
+                times[stage] = stage_metrics[stage].get("wall_time_s")
+    return times, stage_metrics
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scale", default="quick", choices=["quick", "thesis"])
     ap.add_argument("--keep", type=Path, help="run in this folder and keep it (to read the report)")
+    ap.add_argument("--from-run", type=Path,
+                    help="tabulate a project folder where `dvc repro` (or part of it) already ran")
     args = ap.parse_args()
-    env = dict(os.environ)
-    env["PATH"] = str(Path(sys.executable).parent) + os.pathsep + env["PATH"]
-    env.pop("MLFLOW_TRACKING_URI", None)
-    with tempfile.TemporaryDirectory(prefix="rwip-bench-") as tmp:
-        root = copy_worktree(args.keep.resolve() if args.keep else Path(tmp) / "rwip")
-        env["PYTHONPATH"] = str(root / "src")
-        run = lambda *a: subprocess.run(a, cwd=root, env=env, check=True, capture_output=True, text=True)  # noqa: E731
-        run("git", "init", "-q")
-        (root / "params.yaml").write_text(yaml.safe_dump(compose_dict([f"scale={args.scale}"]), sort_keys=False))
-        t0 = time.perf_counter()
-        run("dvc", "repro")
-        total = time.perf_counter() - t0
-        lock = yaml.safe_load((root / "dvc.lock").read_text())["stages"]
-        times, stage_metrics = {}, {}
-        for stage, entry in lock.items():
-            for m in entry.get("outs", []):
-                if m["path"].endswith("metrics.json"):
-                    stage_metrics[stage] = json.loads((root / m["path"]).read_text())
-                    times[stage] = stage_metrics[stage].get("wall_time_s")
+    total = None
+    if args.from_run:
+        root = args.from_run.resolve()
+        times, stage_metrics = stage_times(root)
+        title = f"stages that ran in a scale={args.scale} project"
+    else:
+        env = dict(os.environ)
+        env["PATH"] = str(Path(sys.executable).parent) + os.pathsep + env["PATH"]
+        env.pop("MLFLOW_TRACKING_URI", None)
+        with tempfile.TemporaryDirectory(prefix="rwip-bench-") as tmp:
+            root = copy_worktree(args.keep.resolve() if args.keep else Path(tmp) / "rwip")
+            env["PYTHONPATH"] = str(root / "src")
+            run = lambda *a: subprocess.run(a, cwd=root, env=env, check=True, capture_output=True, text=True)  # noqa: E731
+            run("git", "init", "-q")
+            (root / "params.yaml").write_text(yaml.safe_dump(compose_dict([f"scale={args.scale}"]), sort_keys=False))
+            t0 = time.perf_counter()
+            run("dvc", "repro")
+            total = time.perf_counter() - t0
+            times, stage_metrics = stage_times(root)
+        title = f"`dvc repro` at scale={args.scale}"
     quick, thesis = compose_dict(["scale=quick"]), compose_dict(["scale=thesis"])
-    rows = ["| stage | wall time (s) | " + ("projected at scale=thesis (min) |" if args.scale == "quick" else ""),
-            "|---|---|" + ("---|" if args.scale == "quick" else "")]
+    project = args.scale == "quick"
+    rows = ["| stage | wall time (s) |" + (" projected at scale=thesis (min) |" if project else ""),
+            "|---|---|" + ("---|" if project else "")]
     projected = 0.0
-    for stage in lock:
-        t = times.get(stage)
-        if args.scale == "quick" and t is not None:
+    for stage, t in times.items():
+        if project:
             p = projected_s(stage, t, stage_metrics[stage], quick, thesis) / 60
             projected += p
             rows.append(f"| {stage} | {t:.1f} | {p:.1f} |")
         else:
-            rows.append(f"| {stage} | {t if t is not None else 'n/a'} |")
-    rows.append(f"| **whole `dvc repro`** (incl. DVC and start-up) | **{total:.0f}** | "
-                + (f"**{projected:.0f}** |" if args.scale == "quick" else ""))
+            rows.append(f"| {stage} | {t:.1f} |")
+    whole = total if total is not None else sum(times.values())
+    label = "whole `dvc repro` (incl. DVC and start-up)" if total is not None else "sum of these stages"
+    rows.append(f"| **{label}** | **{whole:.0f}** |" + (f" **{projected:.0f}** |" if project else ""))
     md = "\n".join([
-        f"## Pipeline: `dvc repro` at scale={args.scale} (`python benchmarks/pipeline.py`)", "",
+        f"## Pipeline: {title} (`python benchmarks/pipeline.py"
+        + (f" --scale {args.scale} --from-run DIR" if args.from_run else "") + "`)", "",
         machine_line(), "", *rows, "",
+        "Projection: each stage's work-dependent part (solving, training, rollouts) scaled by the counts that "
+        "drive it; start-up, compilation, export and tracking kept as measured." if project else
+        "Measured on this machine while other jobs shared its two cores (expect less on a quiet one).",
+        "",
         "Goal (issue 'pipeline'): the whole thesis-scale `dvc repro` in ≤ 60 min on this 2-core machine.",
     ])
     update_section(f"pipeline_{args.scale}", md)
