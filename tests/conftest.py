@@ -2,13 +2,8 @@
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 import pytest
-
-# Tests must not write into the user's MLflow store or compile cache by accident.
-os.environ.setdefault("MLFLOW_TRACKING_URI", "")
 
 
 @pytest.fixture
@@ -18,6 +13,6 @@ def rng() -> np.random.Generator:
 
 @pytest.fixture(autouse=True)
 def _isolated_tracking(tmp_path, monkeypatch):
-    """Every test tracks into its own temporary MLflow store."""
+    """Every test tracks into its own temporary MLflow store, never the project's."""
     monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
     yield
