@@ -110,6 +110,21 @@ def _mlp(n_in: int, hidden: list[int], activation: str, dropout: float) -> tuple
     return nn.Sequential(*layers), n_in
 
 
+def _build_recurrent(net: nn.Module, cell: str, hidden: int, layers: int, head: list[int], dropout: float,
+                     with_currents: bool) -> None:
+    """Give ``net`` the layers both recurrent networks share: the ``nn.RNN``/``nn.LSTM``
+    stack, the ReLU head with dropout and the 2-current output layer."""
+    if cell not in ("rnn", "lstm"):
+        raise ValueError(f"cell must be 'rnn' or 'lstm', got {cell!r}")
+    net.kind = cell
+    net.with_currents = bool(with_currents)
+    net.hidden, net.layers, net.head_widths, net.dropout = int(hidden), int(layers), [int(h) for h in head], float(dropout)
+    rnn_cls = nn.LSTM if cell == "lstm" else nn.RNN
+    net.rnn = rnn_cls(net.n_features, net.hidden, net.layers, batch_first=True)
+    net.head, width = _mlp(net.hidden, net.head_widths, "relu", net.dropout)
+    net.out = nn.Linear(width, 2)
+
+
 class FNN(PolicyNet):
     """Feedforward network on the current state (thesis nominal NN: 3 × 128 ReLU).
 
@@ -177,15 +192,7 @@ class RecurrentNet(PolicyNet):
         i_max: float = 3.0,
     ) -> None:
         super().__init__(n_features=len(feature_names(with_currents)), window=window, i_max=i_max)
-        if cell not in ("rnn", "lstm"):
-            raise ValueError(f"cell must be 'rnn' or 'lstm', got {cell!r}")
-        self.kind = cell
-        self.with_currents = bool(with_currents)
-        self.hidden, self.layers, self.head_widths, self.dropout = int(hidden), int(layers), [int(h) for h in head], float(dropout)
-        rnn_cls = nn.LSTM if cell == "lstm" else nn.RNN
-        self.rnn = rnn_cls(self.n_features, self.hidden, self.layers, batch_first=True)
-        self.head, width = _mlp(self.hidden, self.head_widths, "relu", self.dropout)
-        self.out = nn.Linear(width, 2)
+        _build_recurrent(self, cell, hidden, layers, head, dropout, with_currents)
 
     def body(self, z: torch.Tensor) -> torch.Tensor:
         y, _ = self.rnn(z)
@@ -243,15 +250,7 @@ class StatefulRecurrentNet(PolicyNet):
     ) -> None:
         # window = 1: each call consumes one new step; the past lives in the carried state.
         super().__init__(n_features=len(feature_names(with_currents)), window=1, i_max=i_max)
-        if cell not in ("rnn", "lstm"):
-            raise ValueError(f"cell must be 'rnn' or 'lstm', got {cell!r}")
-        self.kind = cell
-        self.with_currents = bool(with_currents)
-        self.hidden, self.layers, self.head_widths, self.dropout = int(hidden), int(layers), [int(h) for h in head], float(dropout)
-        rnn_cls = nn.LSTM if cell == "lstm" else nn.RNN
-        self.rnn = rnn_cls(self.n_features, self.hidden, self.layers, batch_first=True)
-        self.head, width = _mlp(self.hidden, self.head_widths, "relu", self.dropout)
-        self.out = nn.Linear(width, 2)
+        _build_recurrent(self, cell, hidden, layers, head, dropout, with_currents)
 
     @property
     def state_names(self) -> tuple[str, ...]:

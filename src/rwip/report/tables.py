@@ -113,6 +113,16 @@ def overlap(k1: int, n1: int, k2: int, n2: int) -> bool:
     return a[0] <= b[1] and b[0] <= a[1]
 
 
+def thesis_success_cells(k: int, n: int, thesis_k: int | None, thesis_n: int) -> dict[str, Any]:
+    """The thesis columns of a success-count row: blanks, or the published count with its
+    rate, Wilson interval and whether it overlaps ours (``k`` of ``n``)."""
+    if thesis_k is None or not n:
+        return {"thesis n": "", "thesis successes": "", "thesis success rate": "", f"thesis {CI}": "",
+                "CIs overlap": ""}
+    return {"thesis n": thesis_n, "thesis successes": thesis_k, "thesis success rate": pct(thesis_k / thesis_n),
+            f"thesis {CI}": ci_text(thesis_k, thesis_n), "CIs overlap": overlap(k, n, thesis_k, thesis_n)}
+
+
 def set_title(name: str) -> str:
     """``perturbed`` -> ``changed parameters`` (the thesis's words), others unchanged."""
     return SET_TITLES.get(name, name)
@@ -237,14 +247,10 @@ def table_4_4(inputs: Inputs, paths: Paths, pub: Published) -> Built:
         n, k = int(r["n"]), int(r["successes"])
         row = {"policy": r["policy"], "role": role_title(r["role"]), "parameters": set_title(r["set"]), "n": n,
                "successes": k, "success rate": pct(k / n), CI: ci_text(k, n),
-               "J/J_OCP mean": _num(r.get("cost_ratio_mean")),
-               "thesis n": "", "thesis successes": "", "thesis success rate": "", f"thesis {CI}": "",
-               "CIs overlap": ""}
+               "J/J_OCP mean": _num(r.get("cost_ratio_mean"))}
         tk = t_succ.get(r["role"], {}).get(r["set"])
-        if tk is not None:
-            out.matched += 1
-            row.update({"thesis n": t_n, "thesis successes": tk, "thesis success rate": pct(tk / t_n),
-                        f"thesis {CI}": ci_text(tk, t_n), "CIs overlap": overlap(k, n, tk, t_n)})
+        out.matched += tk is not None and bool(n)
+        row.update(thesis_success_cells(k, n, tk, t_n))
         rows.append(row)
     frame = pd.DataFrame(rows)
     if out.matched < out.thesis_rows:
@@ -279,13 +285,10 @@ def table_4_5(inputs: Inputs, paths: Paths, pub: Published) -> Built:
         n, k, mass = int(r["n"]), int(r["successes"]), int(r["mass_g"])
         row = {"policy": r["policy"], "role": _rig_role(r), "added mass [g]": mass, "n": n, "successes": k,
                "aborted": int(r.get("aborted") or 0), "success rate": pct(k / n) if n else "",
-               CI: ci_text(k, n), "thesis n": "", "thesis successes": "", "thesis success rate": "",
-               f"thesis {CI}": "", "CIs overlap": ""}
+               CI: ci_text(k, n)}
         tk = t_succ.get(r.get("thesis_role") or "", {}).get(mass)
-        if tk is not None and n:
-            out.matched += 1
-            row.update({"thesis n": t_n, "thesis successes": tk, "thesis success rate": pct(tk / t_n),
-                        f"thesis {CI}": ci_text(tk, t_n), "CIs overlap": overlap(k, n, tk, t_n)})
+        out.matched += tk is not None and bool(n)
+        row.update(thesis_success_cells(k, n, tk, t_n))
         rows.append(row)
     frame = pd.DataFrame(rows)
     if out.matched < out.thesis_rows:
