@@ -136,20 +136,45 @@ class Tracker:
             else:
                 self.mlflow.log_artifact(str(path), artifact_path)
 
-    def log_torch_model(self, model: Any, name: str, input_example: Any) -> None:
-        """Log a PyTorch model with signature and input example, registered as ``name``."""
+    def log_torch_model(self, model: Any, name: str, input_example: Any, dynamic_axes: tuple[int, ...] = (0,)) -> None:
+        """Log a PyTorch model with signature and input example, registered as ``name``.
+
+        Parameters
+        ----------
+        model : torch.nn.Module
+            The eager network; it is pickled with rwip's own source beside it
+            (``code_paths``), so the registered model loads where rwip is not installed.
+            MLflow's default format (torch.export, "pt2") specialises every non-batch
+            dimension to the example's size, and the stride guards to its memory layout,
+            so a stateful network logged that way refuses sequences of any other length.
+        name : str
+            Registered model name.
+        input_example : numpy.ndarray
+            An input of the model's forward, e.g. (B, W, F) or, stateful, (B, T, F).
+        dynamic_axes : tuple of int
+            Input axes of any size in the signature (batch; stateful networks also time).
+        """
         if not self.active:
             return
         import mlflow.pytorch
+        import numpy as np
         import torch
-        from mlflow.models import infer_signature
+        from mlflow.models import ModelSignature
+        from mlflow.types import Schema, TensorSpec
 
+        example = np.ascontiguousarray(input_example, dtype=np.float32)
         with torch.no_grad():
-            with_out = model(torch.as_tensor(input_example)).numpy()
-        signature = infer_signature(input_example, with_out)
+            with_out = model(torch.as_tensor(example)).numpy()
+
+        def spec(a: np.ndarray, axes: tuple[int, ...]) -> Schema:
+            return Schema([TensorSpec(a.dtype, tuple(-1 if i in axes else n for i, n in enumerate(a.shape)))])
+
+        out_axes = tuple(i for i in dynamic_axes if i < with_out.ndim - 1)
+        signature = ModelSignature(inputs=spec(example, dynamic_axes), outputs=spec(with_out, out_axes))
         # Naming the requirements spares MLflow a ~17 s subprocess that infers them.
         requirements = [f"torch=={torch.__version__.split('+')[0]}", f"mlflow=={self.mlflow.__version__}"]
         mlflow.pytorch.log_model(
-            model, name="model", signature=signature, input_example=input_example,
+            model, name="model", signature=signature, input_example=example,
             registered_model_name=name, pip_requirements=requirements,
+            serialization_format="pickle", code_paths=[str(Path(__file__).parent)],
         )

@@ -47,3 +47,38 @@ def test_tracking_can_be_switched_off(tmp_path, monkeypatch):
     raw = compose_dict(["tracking.enabled=false"])
     execute("demo_stage", lambda ctx: {"x": 1}, raw, Paths(tmp_path, tmp_path))
     assert not (tmp_path / "off.db").exists()
+
+
+@pytest.mark.parametrize("arch", ["lstm", "fnn"])
+def test_registered_model_runs_on_shapes_other_than_its_example(tmp_path, monkeypatch, arch):
+    """The registered network answers like the eager one on any batch size and, stateful,
+    any sequence length (MLflow's default torch.export format pins the example's shape)."""
+    import mlflow
+    import mlflow.pytorch
+    import numpy as np
+    import torch
+
+    from rwip.policies.networks import FNN, StatefulRecurrentNet
+
+    torch.manual_seed(0)
+    if arch == "lstm":
+        net = StatefulRecurrentNet("lstm", 8, 2, [8], 0.25, False, 3.0).eval()
+        # A slice of a longer array, as the training job passes it (not contiguous).
+        example, axes, shapes = np.random.default_rng(0).normal(size=(4, 80, 6))[:2, :50], (0, 1), [(3, 120, 6), (1, 1, 6), (5, 50, 6)]
+    else:
+        net = FNN([8, 8], "relu", 3.0).eval()
+        example, axes, shapes = np.random.default_rng(0).normal(size=(4, 1, 6)), (0,), [(1, 1, 6), (9, 1, 6)]
+    uri = f"sqlite:///{tmp_path / 'store.db'}"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    raw = compose_dict(["key=demo"])
+    execute("demo_stage", lambda ctx: ctx.tracker.log_torch_model(net, f"rwip-demo-{arch}", example, axes) or {},
+            raw, Paths(tmp_path, tmp_path))
+    mlflow.set_tracking_uri(uri)
+    try:
+        loaded = mlflow.pytorch.load_model(f"models:/rwip-demo-{arch}/1")
+    finally:
+        mlflow.set_tracking_uri("")
+    for shape in shapes:
+        x = torch.randn(*shape)
+        with torch.no_grad():
+            assert torch.allclose(loaded(x), net(x), atol=1e-6), shape

@@ -151,7 +151,7 @@ def train_job(
         example = val_w.features[:2, : min(50, val_w.n_steps)].cpu().numpy()
     else:
         example = val_w.gather(torch.arange(min(4, len(val_w)), device=device))[0].cpu().numpy()
-    tracker.log_torch_model(net.cpu().eval(), f"rwip-{name}", example)
+    tracker.log_torch_model(net.cpu().eval(), f"rwip-{name}", example, dynamic_axes=(0, 1) if stateful else (0,))
     tracker.log_artifact(out, "model_files")
 
     last = result.history[-1] if result.history else {"train_loss": float("nan"), "val_loss": float("nan")}
