@@ -78,6 +78,8 @@ def main() -> None:
     ap.add_argument("--keep", type=Path, help="run in this folder and keep it (to read the report)")
     ap.add_argument("--from-run", type=Path,
                     help="tabulate a project folder where `dvc repro` (or part of it) already ran")
+    ap.add_argument("--note", default="",
+                    help="how that run was made (e.g. which stages ran by hand, concurrently), printed under the table")
     args = ap.parse_args()
     total = None
     if args.from_run:
@@ -121,7 +123,7 @@ def main() -> None:
         "Projection: each stage's work-dependent part (solving, training, rollouts) scaled by the counts that "
         "drive it; start-up, compilation, export and tracking kept as measured." if project else
         "Measured on this machine while other jobs shared its two cores (expect less on a quiet one).",
-        "",
+        *([args.note, ""] if args.note else [""]),
         "Goal (issue 'pipeline'): the whole thesis-scale `dvc repro` in ≤ 60 min on this 2-core machine.",
     ])
     update_section(f"pipeline_{args.scale}", md)
