@@ -23,6 +23,7 @@ from rwip.config.schema import validate
 from rwip.evaluation.policies import PolicyFactory
 from rwip.evaluation.rollout import RolloutSettings, rollout
 from rwip.evaluation.run import load_sets
+from rwip.evaluation.success import window_length, window_ok
 from rwip.paths import Paths
 from rwip.plant import Plant
 
@@ -39,17 +40,17 @@ def main() -> None:
     settings = RolloutSettings.from_config(cfg)
     crit = cfg.evaluate.success
     factory = PolicyFactory(cfg, paths, plant)
-    window = int(round(crit.window / settings.dt))
     for name in args.policies:
         for set_name, test_set in load_sets(cfg, paths).items():
             if Path(name).exists():
                 policy, ts = factory.extra(name, Path(name).stem), test_set
             else:
                 policy, ts = factory.build(name, test_set)
-            x = rollout(policy, ts.x0, ts.params, settings, plant).x[:, -window - 1:]
-            theta = np.abs(x[:, :, :2]).max(axis=(1, 2))
-            rate = np.abs(x[:, :, 2:4]).max(axis=(1, 2))
-            settled = (theta <= crit.theta_max) & (rate <= crit.thetadot_max)
+            x = rollout(policy, ts.x0, ts.params, settings, plant).x
+            settled = window_ok(x, settings.dt, crit.window, crit.theta_max, crit.thetadot_max)
+            tail = x[:, -window_length(x.shape[1], settings.dt, crit.window):]
+            theta = np.abs(tail[:, :, :2]).max(axis=(1, 2))
+            rate = np.abs(tail[:, :, 2:4]).max(axis=(1, 2))
             print(f"{name} on {set_name}: settled {settled.mean():.1%}, by angle {(theta > crit.theta_max).mean():.1%}, "
                   f"by rate {(rate > crit.thetadot_max).mean():.1%}; median max|θ| {np.median(theta):.4f} rad, "
                   f"median max|θ̇| {np.median(rate):.4f} rad/s")
