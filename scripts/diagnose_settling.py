@@ -40,8 +40,9 @@ def main() -> None:
     settings = RolloutSettings.from_config(cfg)
     crit = cfg.evaluate.success
     factory = PolicyFactory(cfg, paths, plant)
+    sets = load_sets(cfg, paths)
     for name in args.policies:
-        for set_name, test_set in load_sets(cfg, paths).items():
+        for set_name, test_set in sets.items():
             if Path(name).exists():
                 policy, ts = factory.extra(name, Path(name).stem), test_set
             else:
