@@ -116,6 +116,11 @@ stages:
         - src/rwip/policies/exported.py
         - src/rwip/data/windows.py
         - src/rwip/stages/train.py
+        # the closed-loop checks of train.select.by=closed_loop
+        - src/rwip/evaluation/rollout.py
+        - src/rwip/evaluation/success.py
+        - src/rwip/plant
+        - src/rwip/ocp/cost.py
       params:
         - model.${item.arch}
         - train.optimizer
@@ -126,8 +131,15 @@ stages:
         - train.seed
         - train.device
         - train.num_threads
+        - train.select
         - train.jobs.${key}
         - plant.i_max
+        - plant.wheel_speed_max
+        - ocp.dt
+        - ocp.rk4_substeps
+        - ocp.Q
+        - ocp.R
+        - evaluate.success
       outs:
         - models/${key}/weights.pt
         - models/${key}/policy.pt

@@ -123,6 +123,11 @@ train:
   seed: 0
   device: auto
   num_threads: 1
+  select:
+    by: closed_loop
+    every: 1
+    n_traj: 0
+    patience: 25
   jobs:
     fnn_nominal:
       arch: fnn

@@ -12,6 +12,7 @@ from rwip.evaluation import (
     RolloutSettings, blown_up, evaluate_policy, is_success, load_test_set, rollout, score, wilson_interval,
     window_ok,
 )
+from rwip.evaluation.success import settling_margin
 from rwip.evaluation.data import TEST_META
 from rwip.data.trajectories import DataError
 from rwip.paths import Paths
@@ -105,6 +106,25 @@ def test_success_criterion_edge_cases(k, col, value, ok):
     assert bool(is_success(x, DT, _Crit)) is ok
     batch = np.stack([_traj(), x])
     assert is_success(batch, DT, _Crit).tolist() == [True, ok]
+
+
+@pytest.mark.parametrize(
+    "k, col, value, margin",
+    [
+        (N, 0, 0.035, 1.0),                # at the angle bound
+        (N, 1, -0.0175, 0.5),              # half of it
+        (N, 3, 0.15, 1.5),                 # 1.5 × the rate bound
+        (FIRST_IN_WINDOW - 1, 0, 1.0, None),  # outside the window: no effect
+        (N, 2, np.nan, np.inf),
+    ],
+)
+def test_settling_margin_is_one_at_the_bounds_and_agrees_with_the_window(k, col, value, margin):
+    x = _traj()
+    base = float(settling_margin(x, DT, _Crit))
+    x[k, col] = value
+    got = float(settling_margin(x, DT, _Crit))
+    assert got == pytest.approx(base if margin is None else margin)
+    assert (got <= 1.0) == bool(window_ok(x, DT, _Crit.window, _Crit.theta_max, _Crit.thetadot_max))
 
 
 def test_window_is_settling_only_and_blowup_is_separate():

@@ -188,6 +188,17 @@ class TrainJob(_Section):
         return self
 
 
+class SelectSection(_Section):
+    """Which epoch's weights become the model (see :mod:`rwip.training.selection`)."""
+
+    by: Literal["val_loss", "closed_loop"] = Field(
+        description="val_loss: lowest teacher-forced MSE; closed_loop: highest success rate of the "
+                    "network in closed loop from the validation trajectories' initial states")
+    every: int = Field(ge=1, description="epochs between closed-loop checks (closed_loop)")
+    n_traj: int = Field(ge=0, description="validation trajectories rolled out per check; 0: all")
+    patience: int = Field(ge=0, description="stop after this many epochs without a better checkpoint; 0: never")
+
+
 class TrainSection(_Section):
     optimizer: Literal["rmsprop", "adam", "sgd"] = "rmsprop"
     lr: float = Field(gt=0, lt=1)
@@ -197,6 +208,7 @@ class TrainSection(_Section):
     seed: int = Field(ge=0)
     device: Literal["auto", "cpu", "cuda"] = "auto"
     num_threads: int = Field(ge=0, description="torch CPU threads; 0: torch's default")
+    select: SelectSection
     jobs: dict[str, TrainJob] = Field(min_length=1)
 
 

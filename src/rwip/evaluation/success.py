@@ -92,6 +92,37 @@ def window_ok(x: np.ndarray, dt: float, window: float, theta_max: float, thetado
     return ok
 
 
+def settling_margin(x: np.ndarray, dt: float, criterion: Any, key: str = "window") -> np.ndarray:
+    """How far each trajectory is from the settling bounds over its final window.
+
+    Parameters
+    ----------
+    x : ndarray, (B, N + 1, 6) or (N + 1, 6)
+        States on the grid ``t_k = k dt``, rad and rad/s.
+    dt : float
+        Grid step, s.
+    criterion : object
+        ``window``, ``theta_max``, ``thetadot_max`` (as :func:`is_success`).
+    key : str
+        Configuration key of the window for error messages.
+
+    Returns
+    -------
+    ndarray, (B,) or scalar
+        ``max(|θ| / theta_max, |θ̇| / thetadot_max)`` over the window's samples and both
+        angles: at most 1 exactly when :func:`window_ok` holds; inf where the window
+        holds a NaN or inf.
+    """
+    x = np.asarray(x, dtype=float)
+    n = window_length(x.shape[-2], dt, criterion.window, key)
+    tail = x[..., -n:, :]
+    with np.errstate(invalid="ignore"):
+        peak = np.maximum(np.abs(tail[..., _ANGLES]).max(axis=(-2, -1)) / criterion.theta_max,
+                          np.abs(tail[..., _RATES]).max(axis=(-2, -1)) / criterion.thetadot_max)
+    finite = np.isfinite(tail[..., :4]).all(axis=(-2, -1))
+    return np.where(finite, peak, np.inf)
+
+
 def blown_up(x: np.ndarray, blowup: float | None) -> np.ndarray:
     """Whether each trajectory has a non-finite state, or a pendulum state beyond ``blowup``.
 
@@ -138,4 +169,4 @@ def is_success(x: np.ndarray, dt: float, criterion: Any, key: str = "evaluate.su
     return ok & ~blown_up(x, getattr(criterion, "blowup", None))
 
 
-__all__ = ["window_length", "window_ok", "blown_up", "is_success"]
+__all__ = ["window_length", "window_ok", "settling_margin", "blown_up", "is_success"]

@@ -450,7 +450,8 @@ def training_table(inputs: Inputs, paths: Paths, pub: Published, jobs: Iterable[
             "nominal traj": m.get("n_traj_nominal", ""), "perturbed traj": m.get("n_traj_perturbed", ""),
             "thesis nominal": t.get("nominal", ""), "thesis perturbed": t.get("perturbed", ""),
             "epochs": m.get("epochs", ""), "thesis epochs": t.get("epochs", ""),
-            "best epoch": m.get("best_epoch", ""), "best val loss": _num(m.get("best_val_loss")),
+            "selected by": m.get("selected_by", "val_loss"), "best epoch": m.get("best_epoch", ""),
+            "val success": _num(m.get("best_val_success")), "best val loss": _num(m.get("best_val_loss")),
             "train time [s]": _num(m.get("train_time_s")), "device": m.get("device", ""),
             "ONNX parity": _num(m.get("parity_onnx")),
         })
@@ -458,7 +459,10 @@ def training_table(inputs: Inputs, paths: Paths, pub: Published, jobs: Iterable[
         out.has_numbers = True
         out.table = Table("Training: data and epochs of every model", pd.DataFrame(rows),
                           "Trajectories: the training set including the validation split. The thesis states "
-                          "its counts for the nominal (FNN) and robust (LSTM) networks only.")
+                          "its counts for the nominal (FNN) and robust (LSTM) networks only. Best epoch: the "
+                          "one kept, chosen by lowest validation MSE (val_loss) or by closed-loop success from "
+                          "the validation trajectories' initial states (closed_loop, train.select); val "
+                          "success: that epoch's closed-loop success rate on them.")
     return out
 
 

@@ -1,8 +1,9 @@
 """The imitation data of one training job: the first n trajectories of each clean set.
 
 Reads the filter stage's ``train.parquet`` (steps) and ``train_meta.parquet`` (one row
-per trajectory) of ``data/clean/<set>/`` (``Paths.clean``); the test files are never
-opened here.
+per trajectory: its plant parameters ``p_*``, for the closed-loop checks of
+:mod:`rwip.training.selection`) of ``data/clean/<set>/`` (``Paths.clean``); the test
+files are never opened here.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from rwip.data.split import TRAIN_META, TRAIN_STEPS  # the filter stage's file names
-from rwip.data.trajectories import STEP_COLUMNS, DataError, read_parquet, to_arrays
+from rwip.data.trajectories import PARAM_COLUMNS, STEP_COLUMNS, DataError, params_from_meta, read_parquet, to_arrays
 from rwip.plant.model import INPUT_NAMES, STATE_NAMES
 
 log = logging.getLogger(__name__)
@@ -35,12 +36,15 @@ class ImitationSet:
         ``traj_id`` within its set.
     source : ndarray of str, (B,)
         The set each trajectory came from (``nominal``, ``perturbed``).
+    params : ndarray, (B, N_PARAMS)
+        The plant parameters each trajectory was solved on (:data:`rwip.plant.PARAM_NAMES` order).
     """
 
     x: np.ndarray
     u: np.ndarray
     traj_id: np.ndarray
     source: np.ndarray
+    params: np.ndarray
 
     def __len__(self) -> int:
         return len(self.traj_id)
@@ -48,12 +52,12 @@ class ImitationSet:
     def fingerprint(self) -> str:
         """Hash of the data (arrays and provenance): a resume must see the same data."""
         h = hashlib.sha256()
-        for arr in (self.x, self.u, self.traj_id, self.source.astype(str)):
+        for arr in (self.x, self.u, self.traj_id, self.source.astype(str), self.params):
             h.update(np.ascontiguousarray(arr).tobytes())
         return h.hexdigest()[:16]
 
     def subset(self, rows: np.ndarray) -> "ImitationSet":
-        return ImitationSet(self.x[rows], self.u[rows], self.traj_id[rows], self.source[rows])
+        return ImitationSet(self.x[rows], self.u[rows], self.traj_id[rows], self.source[rows], self.params[rows])
 
 
 def read_set(folder: Path, n: int, set_name: str) -> ImitationSet:
@@ -77,7 +81,7 @@ def read_set(folder: Path, n: int, set_name: str) -> ImitationSet:
     steps_path = Path(folder) / TRAIN_STEPS
     steps = read_parquet(steps_path, required=STEP_COLUMNS)
     meta_path = Path(folder) / TRAIN_META
-    meta = read_parquet(meta_path, required=("traj_id",))
+    meta = read_parquet(meta_path, required=("traj_id", *PARAM_COLUMNS))
     ids = np.sort(steps["traj_id"].unique())
     missing_meta = np.setdiff1d(ids, meta["traj_id"].to_numpy())
     if len(missing_meta):
@@ -97,7 +101,10 @@ def read_set(folder: Path, n: int, set_name: str) -> ImitationSet:
     for j, col in enumerate(INPUT_NAMES):
         if not np.isfinite(u[..., j]).all():
             raise DataError(f"{steps_path}: column {col} has non-finite values before the last step")
-    return ImitationSet(x, u, np.asarray(traj_ids, dtype=np.int64), np.full(len(traj_ids), set_name))
+    params = params_from_meta(meta.set_index("traj_id").loc[traj_ids].reset_index())
+    if not np.isfinite(params).all():
+        raise DataError(f"{meta_path}: plant parameter columns p_* have non-finite values")
+    return ImitationSet(x, u, np.asarray(traj_ids, dtype=np.int64), np.full(len(traj_ids), set_name), params)
 
 
 def load_job_data(folders: dict[str, Path], counts: dict[str, int]) -> ImitationSet:
@@ -120,4 +127,5 @@ def load_job_data(folders: dict[str, Path], counts: dict[str, int]) -> Imitation
     return ImitationSet(
         x=np.concatenate([p.x for p in parts]), u=np.concatenate([p.u for p in parts]),
         traj_id=np.concatenate([p.traj_id for p in parts]), source=np.concatenate([p.source for p in parts]),
+        params=np.concatenate([p.params for p in parts]),
     )

@@ -4,7 +4,8 @@ Outputs in the model folder (``Paths.model(name, write=True)``)::
 
     weights.pt policy.pt policy.onnx policy.json scaling.json   (rwip.policies.exported)
     config.yaml     the resolved configuration the model was trained with
-    curve.csv       epoch, train_loss, val_loss (MSE, A²): the DVC plot
+    curve.csv       epoch, train_loss, val_loss (MSE, A²), val_success, val_margin
+                    (closed-loop checks, blank between them): the DVC plot
     checkpoint.pt   resume state (kept so a killed or extended run continues)
 
 ``metrics.json`` is written beside them by the stage launcher from the returned dict.
@@ -29,7 +30,9 @@ from rwip.policies.exported import save_policy
 from rwip.policies.networks import PolicyNet, network_from_config
 from rwip.tracking import Tracker, params_hash
 from rwip.training.data import load_job_data
+from rwip.evaluation.rollout import RolloutSettings
 from rwip.training.loop import FitResult, FitSettings, fit, resolve_device
+from rwip.training.selection import ClosedLoopCheck
 
 log = logging.getLogger(__name__)
 
@@ -52,13 +55,15 @@ def build_network(cfg: RwipConfig, arch: str) -> PolicyNet:
 
 
 def write_curve(path: Path, history: list[dict[str, float]]) -> None:
-    """Training curve as CSV (``epoch, train_loss, val_loss``) for ``dvc plots``."""
+    """Training curve as CSV (``epoch, train_loss, val_loss, val_success, val_margin``) for
+    ``dvc plots``; the last two are blank on epochs without a closed-loop check."""
     tmp = path.with_suffix(".csv.tmp")
     with tmp.open("w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["epoch", "train_loss", "val_loss"])
+        w.writerow(["epoch", "train_loss", "val_loss", "val_success", "val_margin"])
         for h in history:
-            w.writerow([h["epoch"], f"{h['train_loss']:.8g}", f"{h['val_loss']:.8g}"])
+            checked = [f"{h[k]:.6g}" if k in h else "" for k in ("val_success", "val_margin")]
+            w.writerow([h["epoch"], f"{h['train_loss']:.8g}", f"{h['val_loss']:.8g}", *checked])
     tmp.replace(path)
 
 
@@ -74,7 +79,9 @@ def train_job(
     Parameters
     ----------
     cfg : RwipConfig
-        Validated configuration (``train``, ``model``, ``plant.i_max``).
+        Validated configuration (``train``, ``model``, ``plant.i_max``; for
+        ``train.select.by=closed_loop`` also the rollout settings of ``ocp``, ``plant``
+        and ``evaluate.success``).
     name : str
         A key of ``train.jobs``; also the model folder and the registered model
         ``rwip-<name>``.
@@ -113,30 +120,41 @@ def train_job(
 
     out = paths.model(name, write=True)
     out.mkdir(parents=True, exist_ok=True)
+    sel = tc.select
     identity = {
         "job": job.model_dump(), "arch": net.spec(), "data": data.fingerprint(),
-        "train": tc.model_dump(exclude={"epochs", "device", "num_threads", "jobs"}),
+        # Patience, like the epoch count, only says when to stop: a resume may change it.
+        "train": tc.model_dump(exclude={"epochs": True, "device": True, "num_threads": True, "jobs": True,
+                                        "select": {"patience"}}),
         "device_type": device.type,
     }
     if stateful:
         identity["chunk"] = chunk  # the chunk changes the gradients, so a resume must match it
+    check = None
+    if sel.by == "closed_loop":
+        rollout_settings = RolloutSettings.from_config(cfg)
+        check = ClosedLoopCheck.from_trajectories(val_set.x, val_set.u, val_set.params, rollout_settings, sel.n_traj)
+        # The checks' scores are in the checkpoint's history: a resume must score alike.
+        identity["closed_loop"] = repr(rollout_settings)
     settings = FitSettings(optimizer=tc.optimizer, lr=tc.lr, epochs=tc.epochs, batch_size=tc.batch_size,
-                           seed=tc.seed, chunk=chunk)
+                           seed=tc.seed, chunk=chunk, select=sel.by, check_every=sel.every, patience=sel.patience)
     log.info("train@%s: %s on %d + %d trajectories (%d + %d samples), %s", name, job.arch, len(train_rows),
              len(val_rows), len(train_w), len(val_w), device)
 
     def on_epoch(entry: dict[str, float]) -> None:
-        tracker.log_metrics({"train_loss": entry["train_loss"], "val_loss": entry["val_loss"]}, step=entry["epoch"])
+        keys = ("train_loss", "val_loss", "val_success", "val_margin", "val_cost_ratio")
+        tracker.log_metrics({k: entry[k] for k in keys if k in entry}, step=entry["epoch"])
 
     result: FitResult = fit(net, train_w, val_w, settings, checkpoint=out / CHECKPOINT,
-                            config_hash=params_hash(identity), on_epoch=on_epoch)
+                            config_hash=params_hash(identity), on_epoch=on_epoch, check=check)
     write_curve(out / CURVE_CSV, result.history)
 
     net.load_state_dict(result.best_state)
     t0 = time.perf_counter()
     meta = save_policy(net, out, name, extra={
         "trained": {"job": name, "epochs": len(result.history), "best_epoch": result.best_epoch,
-                    "best_val_loss": result.best_val_loss, "n_traj_train": int(len(train_rows)),
+                    "selected_by": sel.by, "best_val_loss": result.best_val_loss,
+                    "best_val_success": result.best_val_success, "n_traj_train": int(len(train_rows)),
                     "n_traj_val": int(len(val_rows)), "data": identity["data"]},
     })
     export_s = time.perf_counter() - t0
@@ -159,6 +177,9 @@ def train_job(
         "arch": job.arch,
         "best_val_loss": result.best_val_loss,
         "best_epoch": result.best_epoch,
+        "selected_by": sel.by,
+        "best_val_success": result.best_val_success,
+        "stopped_early": result.stopped_early,
         "initial_val_loss": result.initial_val_loss,
         "final_train_loss": last["train_loss"],
         "final_val_loss": last["val_loss"],

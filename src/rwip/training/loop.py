@@ -15,6 +15,12 @@ its own shuffling and dropout from ``(seed, epoch)``, so a run resumed after epo
 continues exactly as an uninterrupted one would (on CPU; cuDNN kernels on a GPU are
 not bitwise reproducible).
 
+Selection: the returned weights are those of the best epoch by ``select``
+(:mod:`rwip.training.selection`): lowest validation MSE, or highest closed-loop success
+from the validation trajectories (a *check*, run every ``check_every`` epochs).
+``patience`` ends a run early. A check only reads a copy of the network, so the weights
+of every epoch are the same whichever selection is used.
+
 Resume: after every epoch a checkpoint (model, optimiser, best weights, history) is
 written atomically. A later run with the same *config hash* (architecture, data,
 optimiser, batch size, seed; not the epoch count, so a finished run can be extended)
@@ -37,6 +43,7 @@ from tqdm.auto import tqdm
 
 from rwip.data.windows import SequenceSet, WindowSet
 from rwip.policies.networks import PolicyNet
+from rwip.training.selection import is_check_epoch, patience_exhausted, selection_key
 
 Data = WindowSet | SequenceSet
 
@@ -59,6 +66,12 @@ class FitSettings:
     #: Sequences only: truncated-BPTT chunk in steps (``model.<arch>.chunk``); 0 or
     #: at least the trajectory length: whole trajectories.
     chunk: int = 0
+    #: ``val_loss`` or ``closed_loop`` (needs ``fit(check=...)``).
+    select: str = "val_loss"
+    #: Epochs between closed-loop checks (and always the last epoch).
+    check_every: int = 1
+    #: Stop after this many epochs without a better checkpoint; 0: never.
+    patience: int = 0
 
 
 @dataclass
@@ -68,11 +81,17 @@ class FitResult:
     Attributes
     ----------
     history : list of dict
-        Per epoch: ``epoch`` (1-based), ``train_loss``, ``val_loss`` (MSE, A²), ``time_s``.
+        Per epoch: ``epoch`` (1-based), ``train_loss``, ``val_loss`` (MSE, A²), ``time_s``;
+        checked epochs also ``val_success``, ``val_margin`` and ``val_cost_ratio``
+        (``check_s``: the check's time).
     best_epoch : int
-        Epoch of the lowest validation loss (0: the untrained network).
+        The selected epoch (0: the untrained network).
     best_val_loss, initial_val_loss : float
         MSE, A².
+    best_val_success : float or None
+        Closed-loop success rate of the selected epoch (None without checks).
+    stopped_early : bool
+        ``patience`` ended the run before ``epochs``.
     best_state : dict
         State dict (CPU tensors) of the best epoch.
     resumed_from : int
@@ -88,6 +107,8 @@ class FitResult:
     best_val_loss: float
     initial_val_loss: float
     best_state: dict[str, torch.Tensor]
+    best_val_success: float | None = None
+    stopped_early: bool = False
     resumed_from: int = 0
     train_time_s: float = 0.0
     samples_per_s: float = 0.0
@@ -240,8 +261,9 @@ def fit(
     checkpoint: Path | None = None,
     config_hash: str = "",
     on_epoch: Callable[[dict[str, float]], None] | None = None,
+    check: Callable[[PolicyNet], dict[str, float]] | None = None,
 ) -> FitResult:
-    """Train ``net`` to imitate the targets of ``train``; keep the best on ``val``.
+    """Train ``net`` to imitate the targets of ``train``; keep the best epoch.
 
     Parameters
     ----------
@@ -259,11 +281,19 @@ def fit(
         Identity of everything that determines the result except the epoch count.
     on_epoch : callable, optional
         Called with each history entry (also for epochs restored from a checkpoint).
+    check : callable, optional
+        Closed-loop score of the network (:class:`~rwip.training.selection.ClosedLoopCheck`),
+        returning ``val_success``, ``val_margin`` and ``val_cost_ratio``; required by
+        ``select="closed_loop"``.
 
     Returns
     -------
     FitResult
     """
+    if settings.select not in ("val_loss", "closed_loop"):
+        raise ValueError(f"unknown selection {settings.select!r} (val_loss or closed_loop)")
+    if settings.select == "closed_loop" and check is None:
+        raise ValueError("select='closed_loop' needs a closed-loop check (fit(check=...))")
     mode = getattr(net, "mode", "window")
     if isinstance(train, SequenceSet) != (mode == "stateful") or type(val) is not type(train):
         raise TypeError(f"a {mode}-mode network trains on "
@@ -300,7 +330,11 @@ def fit(
     bar = tqdm(total=todo * per_epoch, disable=not settings.progress or todo == 0, unit="batch",
                dynamic_ncols=True, mininterval=1.0, smoothing=0.05)
     t_start = time.perf_counter()
+    # A resumed run that had already run out of patience stays stopped.
+    stopped = patience_exhausted(len(history), best["epoch"], settings.patience) and len(history) < settings.epochs
     for epoch in range(resumed_from + 1, settings.epochs + 1):
+        if stopped:
+            break
         t0 = time.perf_counter()
         seed = _epoch_seed(settings.seed, epoch)
         torch.manual_seed(seed)  # dropout masks
@@ -310,11 +344,19 @@ def fit(
         running = run_epoch(net, train, opt, settings, gen, bar)
         entry = {"epoch": epoch, "train_loss": float(running) / n, "val_loss": evaluate_loss(net, val),
                  "time_s": time.perf_counter() - t0}
+        if check is not None and is_check_epoch(epoch, settings.check_every, settings.epochs):
+            t1 = time.perf_counter()
+            entry.update(check(net))
+            entry["check_s"] = time.perf_counter() - t1
         history.append(entry)
-        if entry["val_loss"] < best["val_loss"]:
-            best = {"epoch": epoch, "val_loss": entry["val_loss"],
-                    "state": {k: v.detach().cpu().clone() for k, v in net.state_dict().items()}}
-        bar.set_postfix(train=f"{entry['train_loss']:.4g}", val=f"{entry['val_loss']:.4g}", refresh=True)
+        if selection_key(entry, settings.select) > selection_key(best, settings.select):
+            best = {"epoch": epoch, "val_loss": entry["val_loss"], "val_success": entry.get("val_success"),
+                    "val_margin": entry.get("val_margin"), "state": {k: v.detach().cpu().clone() for k, v in net.state_dict().items()}}
+        stopped = patience_exhausted(epoch, best["epoch"], settings.patience) and epoch < settings.epochs
+        post = {"train": f"{entry['train_loss']:.4g}", "val": f"{entry['val_loss']:.4g}"}
+        if "val_success" in entry:
+            post["success"] = f"{entry['val_success']:.3f}"
+        bar.set_postfix(**post, refresh=True)
         if checkpoint is not None:
             _save(checkpoint, {"version": CHECKPOINT_VERSION, "config_hash": config_hash,
                                "model": copy.deepcopy(net.state_dict()), "optimizer": opt.state_dict(),
@@ -326,6 +368,7 @@ def fit(
     ran = len(history) - resumed_from
     return FitResult(
         history=history, best_epoch=best["epoch"], best_val_loss=best["val_loss"], initial_val_loss=initial,
-        best_state=best["state"], resumed_from=resumed_from, train_time_s=elapsed,
+        best_state=best["state"], best_val_success=best.get("val_success"), stopped_early=stopped,
+        resumed_from=resumed_from, train_time_s=elapsed,
         samples_per_s=(ran * n / elapsed) if ran and elapsed > 0 else 0.0, device=str(device),
     )
