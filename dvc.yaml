@@ -131,6 +131,7 @@ stages:
         - train.seed
         - train.device
         - train.num_threads
+        - train.drop_final
         - train.select
         - train.jobs.${key}
         - plant.i_max

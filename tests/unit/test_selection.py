@@ -1,6 +1,7 @@
 """Checkpoint selection: the closed-loop check scores a network as the evaluation does,
-the selection picks the best checked epoch (ties: lower MSE), checks never change the
-weights, and patience stops a run (resumed or not) at the same epoch."""
+the selection picks the best checked epoch (ties: smaller margin, then lower MSE),
+checks never change the weights, patience stops a run (resumed or not) at the same
+epoch, and ``train.drop_final`` shortens the loss but not the checks."""
 
 from __future__ import annotations
 
@@ -168,3 +169,30 @@ def test_stage_selects_in_closed_loop_and_records_it(cfg, tmp_path):
     assert metrics["selected_by"] == "closed_loop" and not metrics["stopped_early"]
     assert metrics["best_val_success"] == max(success)
     assert metrics["best_val_success"] == success[metrics["best_epoch"] - 1]
+
+
+def test_drop_final_leaves_the_end_of_every_trajectory_out_of_the_loss_not_the_checks(cfg, tmp_path, monkeypatch):
+    from rwip.config import ConfigError
+    from rwip.stages._app import execute
+    from rwip.stages.train import run
+    from rwip.training import selection
+
+    root = tmp_path / "project"
+    x, u, p = lqr_rollouts(cfg, 10, 0.6, seed=0)  # 60 steps of 10 ms
+    write_clean_set(root / "data/clean/nominal", x, u, p, cfg.ocp.dt)
+    base = SMALL + ["key=fnn_nominal", "train.epochs=1", "train.jobs.fnn_nominal.nominal=10"]
+    seen = []
+    real = selection.ClosedLoopCheck.from_trajectories.__func__
+
+    def spy(cls, x, *a, **k):
+        seen.append(x.shape)
+        return real(cls, x, *a, **k)
+
+    monkeypatch.setattr(selection.ClosedLoopCheck, "from_trajectories", classmethod(spy))
+    full = execute("train", run, compose_dict(base), Paths(root, tmp_path / "a"))
+    cut = execute("train", run, compose_dict(base + ["train.drop_final=0.2"]), Paths(root, tmp_path / "b"))
+    assert full["n_samples_train"] == full["n_traj_train"] * 60
+    assert cut["n_samples_train"] == cut["n_traj_train"] * 40  # 0.2 s = the last 20 steps left out
+    assert seen[0] == seen[1] == (full["n_traj_val"], 61, 6)  # the checks still run the whole horizon
+    with pytest.raises(ConfigError, match="train.drop_final"):
+        execute("train", run, compose_dict(base + ["train.drop_final=0.6"]), Paths(root, tmp_path / "c"))

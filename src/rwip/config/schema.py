@@ -208,6 +208,8 @@ class TrainSection(_Section):
     seed: int = Field(ge=0)
     device: Literal["auto", "cpu", "cuda"] = "auto"
     num_threads: int = Field(ge=0, description="torch CPU threads; 0: torch's default")
+    drop_final: float = Field(ge=0, description="s at the end of every trajectory left out of the imitation "
+                                                "loss (the finite horizon's end arcs); 0: none")
     select: SelectSection
     jobs: dict[str, TrainJob] = Field(min_length=1)
 

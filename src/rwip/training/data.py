@@ -56,6 +56,10 @@ class ImitationSet:
             h.update(np.ascontiguousarray(arr).tobytes())
         return h.hexdigest()[:16]
 
+    def head_steps(self, n_steps: int) -> "ImitationSet":
+        """The first ``n_steps`` control steps of every trajectory (states 0 … n_steps)."""
+        return ImitationSet(self.x[:, : n_steps + 1], self.u[:, :n_steps], self.traj_id, self.source, self.params)
+
     def subset(self, rows: np.ndarray) -> "ImitationSet":
         return ImitationSet(self.x[rows], self.u[rows], self.traj_id[rows], self.source[rows], self.params[rows])
 

@@ -79,7 +79,8 @@ def train_job(
     Parameters
     ----------
     cfg : RwipConfig
-        Validated configuration (``train``, ``model``, ``plant.i_max``; for
+        Validated configuration (``train``, ``model``, ``plant.i_max``, ``ocp.dt`` for
+        ``train.drop_final``; for
         ``train.select.by=closed_loop`` also the rollout settings of ``ocp``, ``plant``
         and ``evaluate.success``).
     name : str
@@ -106,6 +107,15 @@ def train_job(
     data = load_job_data({s: paths.clean(s) for s in SETS}, {"nominal": job.nominal, "perturbed": job.perturbed})
     train_rows, val_rows = split_by_trajectory(data.source, tc.val_fraction, tc.seed)
     train_set, val_set = data.subset(train_rows), data.subset(val_rows)
+    # The checks roll out the whole horizon; only the loss leaves the final arcs out.
+    check_set = val_set
+    if tc.drop_final > 0:
+        n_steps = data.u.shape[1]
+        keep = n_steps - int(round(tc.drop_final / cfg.ocp.dt))
+        if keep < 1:
+            raise ConfigError(f"config error: train.drop_final: {tc.drop_final} s leaves nothing of the "
+                              f"{n_steps * cfg.ocp.dt:g} s trajectories")
+        train_set, val_set = train_set.head_steps(keep), val_set.head_steps(keep)
     net = build_network(cfg, job.arch)
     stateful = net.mode == "stateful"
     # Stateful nets train on whole trajectories (chunked BPTT); the others on windows.
@@ -133,7 +143,8 @@ def train_job(
     check = None
     if sel.by == "closed_loop":
         rollout_settings = RolloutSettings.from_config(cfg)
-        check = ClosedLoopCheck.from_trajectories(val_set.x, val_set.u, val_set.params, rollout_settings, sel.n_traj)
+        check = ClosedLoopCheck.from_trajectories(check_set.x, check_set.u, check_set.params, rollout_settings,
+                                                  sel.n_traj)
         # The checks' scores are in the checkpoint's history: a resume must score alike.
         identity["closed_loop"] = repr(rollout_settings)
     settings = FitSettings(optimizer=tc.optimizer, lr=tc.lr, epochs=tc.epochs, batch_size=tc.batch_size,
