@@ -7,7 +7,8 @@ Run in a project whose `params.yaml`, test sets and models are in place (after
 path (as `evaluate.extra_policies` takes). For every test set it re-runs the closed
 loop exactly as the `evaluate` stage does and prints, over the criterion's final
 window, the settled fraction, the fraction failing by angle and by rate, and the
-median of the largest |θ| and |θ̇| (rad, rad/s).
+median of the largest |θ| and |θ̇| (rad, rad/s), and the mean settling margin that
+`train.select.by=closed_loop` ranks epochs by (rwip.training.selection).
 """
 
 from __future__ import annotations
@@ -23,9 +24,10 @@ from rwip.config.schema import validate
 from rwip.evaluation.policies import PolicyFactory
 from rwip.evaluation.rollout import RolloutSettings, rollout
 from rwip.evaluation.run import load_sets
-from rwip.evaluation.success import window_length, window_ok
+from rwip.evaluation.success import settling_margin, window_length, window_ok
 from rwip.paths import Paths
 from rwip.plant import Plant
+from rwip.training.selection import MARGIN_CAP
 
 
 def main() -> None:
@@ -54,7 +56,8 @@ def main() -> None:
             rate = np.abs(tail[:, :, 2:4]).max(axis=(1, 2))
             print(f"{name} on {set_name}: settled {settled.mean():.1%}, by angle {(theta > crit.theta_max).mean():.1%}, "
                   f"by rate {(rate > crit.thetadot_max).mean():.1%}; median max|θ| {np.median(theta):.4f} rad, "
-                  f"median max|θ̇| {np.median(rate):.4f} rad/s")
+                  f"median max|θ̇| {np.median(rate):.4f} rad/s, mean settling margin "
+                  f"{np.minimum(settling_margin(x, settings.dt, crit), MARGIN_CAP).mean():.3f}")
 
 
 if __name__ == "__main__":
