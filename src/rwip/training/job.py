@@ -25,12 +25,12 @@ import yaml
 
 from rwip.config.schema import ConfigError, RwipConfig
 from rwip.data.windows import SequenceSet, WindowSet, split_by_trajectory
+from rwip.evaluation.rollout import RolloutSettings
 from rwip.paths import Paths
 from rwip.policies.exported import save_policy
 from rwip.policies.networks import PolicyNet, network_from_config
 from rwip.tracking import Tracker, params_hash
 from rwip.training.data import load_job_data
-from rwip.evaluation.rollout import RolloutSettings
 from rwip.training.loop import FitResult, FitSettings, fit, resolve_device
 from rwip.training.selection import ClosedLoopCheck
 
@@ -79,10 +79,9 @@ def train_job(
     Parameters
     ----------
     cfg : RwipConfig
-        Validated configuration (``train``, ``model``, ``plant.i_max``, ``ocp.dt`` for
-        ``train.drop_final``; for
-        ``train.select.by=closed_loop`` also the rollout settings of ``ocp``, ``plant``
-        and ``evaluate.success``).
+        Validated configuration (``train``, ``model``, ``plant.i_max``; ``ocp.dt`` for
+        ``train.drop_final``; for ``train.select.by=closed_loop`` also the rollout
+        settings of ``ocp``, ``plant`` and ``evaluate.success``).
     name : str
         A key of ``train.jobs``; also the model folder and the registered model
         ``rwip-<name>``.

@@ -351,7 +351,8 @@ def fit(
         history.append(entry)
         if selection_key(entry, settings.select) > selection_key(best, settings.select):
             best = {"epoch": epoch, "val_loss": entry["val_loss"], "val_success": entry.get("val_success"),
-                    "val_margin": entry.get("val_margin"), "state": {k: v.detach().cpu().clone() for k, v in net.state_dict().items()}}
+                    "val_margin": entry.get("val_margin"),
+                    "state": {k: v.detach().cpu().clone() for k, v in net.state_dict().items()}}
         stopped = patience_exhausted(epoch, best["epoch"], settings.patience) and epoch < settings.epochs
         post = {"train": f"{entry['train_loss']:.4g}", "val": f"{entry['val_loss']:.4g}"}
         if "val_success" in entry:
