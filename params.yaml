@@ -123,7 +123,7 @@ train:
   seed: 0
   device: auto
   num_threads: 1
-  drop_final: 0.0
+  drop_final: 1.0
   select:
     by: closed_loop
     every: 1

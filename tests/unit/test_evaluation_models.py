@@ -60,7 +60,8 @@ def test_exported_onnx_evaluates_as_the_model_itself(trained):
     # loop carries it; the scores must be the same.
     for other, r_other in ((onnx, r_onnx), (script, r_script)):
         np.testing.assert_allclose(r_other.u, r_eager.u, rtol=0, atol=1e-4)
-        np.testing.assert_allclose(r_other.x, r_eager.x, rtol=0, atol=1e-5)
+        # The wheel speeds reach ~100 rad/s: float32 rounding of the currents shows there relatively.
+        np.testing.assert_allclose(r_other.x, r_eager.x, rtol=1e-6, atol=1e-5)
         assert other["success"].tolist() == eager["success"].tolist()
         np.testing.assert_allclose(other["cost_ratio"], eager["cost_ratio"], rtol=1e-5)
 

@@ -25,7 +25,7 @@ from rwip.training.selection import MARGIN_CAP, ClosedLoopCheck, selection_key
 from rwip.training.synthetic import lqr_rollouts, write_clean_set
 
 SMALL = ["plant.source=config", "tracking.enabled=false", "train.num_threads=1", "train.device=cpu",
-         "model.fnn.hidden=[16,16]"]
+         "train.drop_final=0", "model.fnn.hidden=[16,16]"]  # 0.5-0.6 s synthetic data
 
 
 @pytest.fixture(scope="module")
