@@ -24,7 +24,7 @@ from rwip.config.schema import validate
 from rwip.evaluation.policies import PolicyFactory
 from rwip.evaluation.rollout import RolloutSettings, rollout
 from rwip.evaluation.run import load_sets
-from rwip.evaluation.success import settling_margin, window_length, window_ok
+from rwip.evaluation.success import settling_margin, window_ok, window_peaks
 from rwip.paths import Paths
 from rwip.plant import Plant
 from rwip.training.selection import MARGIN_CAP
@@ -51,9 +51,7 @@ def main() -> None:
                 policy, ts = factory.build(name, test_set)
             x = rollout(policy, ts.x0, ts.params, settings, plant).x
             settled = window_ok(x, settings.dt, crit.window, crit.theta_max, crit.thetadot_max)
-            tail = x[:, -window_length(x.shape[1], settings.dt, crit.window):]
-            theta = np.abs(tail[:, :, :2]).max(axis=(1, 2))
-            rate = np.abs(tail[:, :, 2:4]).max(axis=(1, 2))
+            theta, rate = window_peaks(x, settings.dt, crit.window)
             print(f"{name} on {set_name}: settled {settled.mean():.1%}, by angle {(theta > crit.theta_max).mean():.1%}, "
                   f"by rate {(rate > crit.thetadot_max).mean():.1%}; median max|θ| {np.median(theta):.4f} rad, "
                   f"median max|θ̇| {np.median(rate):.4f} rad/s, mean settling margin "

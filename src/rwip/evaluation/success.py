@@ -59,6 +59,31 @@ def window_length(n_samples: int, dt: float, window: float, key: str = "window")
     return n
 
 
+def window_peaks(x: np.ndarray, dt: float, window: float, key: str = "window") -> tuple[np.ndarray, np.ndarray]:
+    """Largest |θ| and |θ̇| of each trajectory over its final window.
+
+    Parameters
+    ----------
+    x : ndarray, (B, N + 1, 6) or (N + 1, 6)
+        States on the grid ``t_k = k dt``, rad and rad/s.
+    dt : float
+        Grid step, s.
+    window : float
+        Final window, s.
+    key : str
+        Configuration key of ``window`` for error messages.
+
+    Returns
+    -------
+    theta, rate : ndarray, (B,) or scalar
+        max |θ1|, |θ2| (rad) and max |θ̇1|, |θ̇2| (rad/s) over the window's samples; NaN
+        where the window holds a NaN.
+    """
+    x = np.asarray(x, dtype=float)
+    tail = x[..., -window_length(x.shape[-2], dt, window, key):, :]
+    return np.abs(tail[..., _ANGLES]).max(axis=(-2, -1)), np.abs(tail[..., _RATES]).max(axis=(-2, -1))
+
+
 def window_ok(x: np.ndarray, dt: float, window: float, theta_max: float, thetadot_max: float,
               key: str = "window") -> np.ndarray:
     """Whether each trajectory is settled over its final window.
@@ -83,13 +108,9 @@ def window_ok(x: np.ndarray, dt: float, window: float, theta_max: float, thetado
     ndarray of bool, (B,) or scalar
         NaN anywhere in the window counts as not settled.
     """
-    x = np.asarray(x, dtype=float)
-    n = window_length(x.shape[-2], dt, window, key)
-    tail = x[..., -n:, :]
+    theta, rate = window_peaks(x, dt, window, key)
     with np.errstate(invalid="ignore"):
-        ok = (np.abs(tail[..., _ANGLES]) <= theta_max).all(axis=(-2, -1))
-        ok &= (np.abs(tail[..., _RATES]) <= thetadot_max).all(axis=(-2, -1))
-    return ok
+        return (theta <= theta_max) & (rate <= thetadot_max)
 
 
 def settling_margin(x: np.ndarray, dt: float, criterion: Any, key: str = "window") -> np.ndarray:
@@ -97,14 +118,10 @@ def settling_margin(x: np.ndarray, dt: float, criterion: Any, key: str = "window
 
     Parameters
     ----------
-    x : ndarray, (B, N + 1, 6) or (N + 1, 6)
-        States on the grid ``t_k = k dt``, rad and rad/s.
-    dt : float
-        Grid step, s.
+    x, dt, key
+        As :func:`window_peaks`.
     criterion : object
         ``window``, ``theta_max``, ``thetadot_max`` (as :func:`is_success`).
-    key : str
-        Configuration key of the window for error messages.
 
     Returns
     -------
@@ -113,14 +130,9 @@ def settling_margin(x: np.ndarray, dt: float, criterion: Any, key: str = "window
         angles: at most 1 exactly when :func:`window_ok` holds; inf where the window
         holds a NaN or inf.
     """
-    x = np.asarray(x, dtype=float)
-    n = window_length(x.shape[-2], dt, criterion.window, key)
-    tail = x[..., -n:, :]
-    with np.errstate(invalid="ignore"):
-        peak = np.maximum(np.abs(tail[..., _ANGLES]).max(axis=(-2, -1)) / criterion.theta_max,
-                          np.abs(tail[..., _RATES]).max(axis=(-2, -1)) / criterion.thetadot_max)
-    finite = np.isfinite(tail[..., :4]).all(axis=(-2, -1))
-    return np.where(finite, peak, np.inf)
+    theta, rate = window_peaks(x, dt, criterion.window, key)
+    peak = np.maximum(theta / criterion.theta_max, rate / criterion.thetadot_max)
+    return np.where(np.isnan(peak), np.inf, peak)
 
 
 def blown_up(x: np.ndarray, blowup: float | None) -> np.ndarray:
@@ -169,4 +181,4 @@ def is_success(x: np.ndarray, dt: float, criterion: Any, key: str = "evaluate.su
     return ok & ~blown_up(x, getattr(criterion, "blowup", None))
 
 
-__all__ = ["window_length", "window_ok", "settling_margin", "blown_up", "is_success"]
+__all__ = ["window_length", "window_peaks", "window_ok", "settling_margin", "blown_up", "is_success"]

@@ -32,7 +32,7 @@ from rwip.policies.networks import PolicyNet, network_from_config
 from rwip.tracking import Tracker, params_hash
 from rwip.training.data import load_job_data
 from rwip.training.loop import FitResult, FitSettings, fit, resolve_device
-from rwip.training.selection import ClosedLoopCheck
+from rwip.training.selection import CHECK_KEYS, ClosedLoopCheck
 
 log = logging.getLogger(__name__)
 
@@ -152,7 +152,7 @@ def train_job(
              len(val_rows), len(train_w), len(val_w), device)
 
     def on_epoch(entry: dict[str, float]) -> None:
-        keys = ("train_loss", "val_loss", "val_success", "val_margin", "val_cost_ratio")
+        keys = ("train_loss", "val_loss", *CHECK_KEYS)
         tracker.log_metrics({k: entry[k] for k in keys if k in entry}, step=entry["epoch"])
 
     result: FitResult = fit(net, train_w, val_w, settings, checkpoint=out / CHECKPOINT,
