@@ -33,7 +33,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
-from typing import Any, Iterator
+from typing import Any, Callable, Iterable, Iterator
 
 from rwip.config.schema import ConfigError
 
@@ -102,3 +102,52 @@ def dask_client(parallel: Any) -> Iterator[Any]:
     finally:
         client.close()
         cluster.close()
+
+
+def map_tasks(fn: Callable[..., Any], tasks: Iterable[tuple[str, tuple]], handle: Callable[[Any], None],
+              client: Any | None = None, max_results: int | None = None) -> int:
+    """Run ``fn(*args)`` for every ``(key, args)`` and hand each result to ``handle``.
+
+    The one loop of every sharded, resumable stage (OCP data, ceiling solves): the
+    caller writes each result as it arrives, so a killed run keeps what was handled.
+
+    Parameters
+    ----------
+    fn : callable
+        The task (picklable: it runs in a Dask worker).
+    tasks : iterable of (str, tuple)
+        A unique Dask key and the arguments of each task.
+    handle : callable
+        Called in this process with each result, in completion order (in task order
+        without a client).
+    client : distributed.Client, optional
+        ``None`` runs the tasks here, one after another (tests, debugging).
+    max_results : int, optional
+        Stop after this many results and cancel the rest (an interrupted run, in tests).
+
+    Returns
+    -------
+    int
+        Results handled.
+    """
+    done = 0
+    if client is None:
+        for _, args in tasks:
+            if max_results is not None and done >= max_results:
+                break
+            handle(fn(*args))
+            done += 1
+        return done
+    from distributed import as_completed
+
+    futures = [client.submit(fn, *args, pure=False, key=key) for key, args in tasks]
+    try:
+        for fut in as_completed(futures):
+            handle(fut.result())
+            done += 1
+            if max_results is not None and done >= max_results:
+                break
+    finally:
+        for f in futures:
+            f.cancel()
+    return done

@@ -22,6 +22,7 @@ from rwip.data.trajectories import PARAM_COLUMNS, X0_COLUMNS, steps_frame
 from rwip.ocp.problem import OcpProblem
 from rwip.ocp.sampling import Sample, sample_set
 from rwip.ocp.solver import cached_solver
+from rwip.parallel import map_tasks
 from rwip.plant import PlantParams
 
 log = logging.getLogger(__name__)
@@ -209,7 +210,6 @@ def generate_set(
     bar = tqdm(total=spec.n, initial=n_done, unit="traj", desc=f"generate@{spec.set_name}",
                disable=not progress, dynamic_ncols=True)
     solved = failed = 0
-    written = 0
     t0 = time.perf_counter()
 
     def tasks():
@@ -217,9 +217,8 @@ def generate_set(
             yield i, sample_set(spec.sampling, spec.set_name, ranges[i], spec.nominal, spec.holder_height)
 
     def handle(index: int, steps: pd.DataFrame, meta: pd.DataFrame) -> None:
-        nonlocal solved, failed, written
+        nonlocal solved, failed
         store.write(index, steps, meta)
-        written += 1
         ok = int(meta["success"].sum())
         solved += ok
         failed += len(meta) - ok
@@ -228,24 +227,11 @@ def generate_set(
         if on_shard is not None:
             on_shard(index, meta)
 
+    fingerprint = store.fingerprint(spec.manifest())
+    work = ((f"ocp-{spec.set_name}-{i}-{fingerprint}", (i, spec.problem, spec.solver, samples))
+            for i, samples in tasks())
     try:
-        if client is None:
-            for i, samples in tasks():
-                if max_shards is not None and written >= max_shards:
-                    break
-                handle(*solve_shard(i, spec.problem, spec.solver, samples))
-        else:
-            from distributed import as_completed
-
-            futures = [client.submit(solve_shard, i, spec.problem, spec.solver, samples, pure=False,
-                                     key=f"ocp-{spec.set_name}-{i}-{store.fingerprint(spec.manifest())}")
-                       for i, samples in tasks()]
-            for fut in as_completed(futures):
-                handle(*fut.result())
-                if max_shards is not None and written >= max_shards:
-                    for f in futures:
-                        f.cancel()
-                    break
+        map_tasks(solve_shard, work, lambda out: handle(*out), client, max_results=max_shards)
     finally:
         bar.close()
     wall = time.perf_counter() - t0

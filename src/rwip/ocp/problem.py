@@ -37,6 +37,43 @@ def _validated_grid(horizon: float, dt: float) -> int:
 
 
 @dataclass(frozen=True)
+class WindowBox:
+    """Bounds on the pendulum's angles and rates over the horizon's final window.
+
+    Imposed as state bounds, they turn the OCP into the question "can the success
+    criterion be met at all from this state on this plant?" (the achievable ceiling,
+    :mod:`rwip.evaluation.ceiling`).
+
+    Parameters
+    ----------
+    window : float
+        Final window, s (the samples with ``t_k >= T - window``).
+    theta_max : float
+        Bound on |θ1|, |θ2|, rad.
+    thetadot_max : float
+        Bound on |θ̇1|, |θ̇2|, rad/s.
+    tighten : float
+        Factor (≤ 1) on both bounds, so that the solver's tolerances leave the
+        returned trajectory strictly inside the criterion.
+    key : str
+        Configuration section named in errors.
+    """
+
+    window: float
+    theta_max: float
+    thetadot_max: float
+    tighten: float = 1.0
+    key: str = "window_box"
+
+    def __post_init__(self) -> None:
+        for name in ("window", "theta_max", "thetadot_max"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"config error: {self.key}.{name}: must be > 0 (got {getattr(self, name)!r})")
+        if not 0 < self.tighten <= 1:
+            raise ConfigError(f"config error: {self.key}.tighten: must lie in (0, 1] (got {self.tighten!r})")
+
+
+@dataclass(frozen=True)
 class OcpProblem:
     """The OCP: horizon, grid, weights and bounds.
 
@@ -137,6 +174,33 @@ class OcpProblem:
         vx = np.abs(x[1:, 4:6]).max(initial=0.0) - self.phidot_max
         vu = np.abs(u).max(initial=0.0) - self.u_max
         return float(max(vx, vu, 0.0))
+
+    def window_box(self, box: "WindowBox") -> tuple[np.ndarray, np.ndarray]:
+        """State bounds of x_1..x_N with ``box`` imposed on its final window.
+
+        Parameters
+        ----------
+        box : WindowBox
+            The success criterion's final-window bounds.
+
+        Returns
+        -------
+        lo, hi : ndarray, (N, 6)
+            Bounds of x_1..x_N: the wheel-speed bound everywhere, and on the samples
+            with ``t_k >= T - box.window`` also ``|θ| <= box.theta_max`` and
+            ``|θ̇| <= box.thetadot_max`` (scaled by ``box.tighten``).
+        """
+        xl, xu = self.x_bounds()
+        hi = np.tile(xu, (self.n_steps, 1))
+        # Samples t_k >= T - window, k = 1..N: the last floor(window/dt) + 1 of them,
+        # the same samples rwip.evaluation.success counts.
+        n_win = int(np.floor(box.window / self.dt + 1e-9)) + 1
+        if not 1 <= n_win <= self.n_steps:
+            raise ConfigError(f"config error: {box.key}.window: {box.window} s does not fit the horizon "
+                              f"({self.horizon} s) on dt = {self.dt} s")
+        hi[-n_win:, 0:2] = np.minimum(hi[-n_win:, 0:2], box.tighten * box.theta_max)
+        hi[-n_win:, 2:4] = np.minimum(hi[-n_win:, 2:4], box.tighten * box.thetadot_max)
+        return -hi, hi
 
     def key(self) -> tuple:
         """Hashable identity of the problem (what a compiled solver depends on)."""

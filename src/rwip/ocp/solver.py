@@ -43,12 +43,12 @@ from rwip.casadi_build import cache_dir, compile_library
 from rwip.config.schema import ConfigError
 from rwip.ocp.cost import trajectory_cost
 from rwip.ocp.guess import lqr_rollout_guess
-from rwip.ocp.problem import OcpProblem
+from rwip.ocp.problem import OcpProblem, WindowBox
 from rwip.plant import N_PARAMS, Plant, PlantParams
 
 log = logging.getLogger(__name__)
 
-SOLVERS: tuple[str, ...] = ("ipopt_gn", "ipopt_exact", "fatrop", "sqp_hpipm", "opti_naive")
+SOLVERS: tuple[str, ...] = ("ipopt_gn", "ipopt_exact", "opti_naive")
 NX, NU = 6, 2
 
 
@@ -116,6 +116,8 @@ class OcpSolver:
     """
 
     name = "base"
+    #: Whether ``solve`` accepts a :class:`WindowBox`.
+    takes_box = True
 
     def __init__(self, problem: OcpProblem, guess: str = "lqr") -> None:
         if guess not in ("lqr", "zero"):
@@ -137,6 +139,7 @@ class OcpSolver:
         x0: np.ndarray,
         params: PlantParams | np.ndarray,
         guess: tuple[np.ndarray, np.ndarray] | None = None,
+        box: WindowBox | None = None,
     ) -> OcpResult:
         """Solve the OCP from ``x0`` for one plant.
 
@@ -148,6 +151,10 @@ class OcpSolver:
             The plant.
         guess : (ndarray (N + 1, 6), ndarray (N, 2)), optional
             Warm start; the configured default guess otherwise.
+        box : WindowBox, optional
+            Also bound the final window's angles and rates (the same compiled solver:
+            only the variable bounds change). An infeasible box gives ``success``
+            False with IPOPT's status (e.g. ``Infeasible_Problem_Detected``).
 
         Returns
         -------
@@ -157,6 +164,8 @@ class OcpSolver:
         x0 = _x0_vector(x0)
         pvec = _param_vector(params)
         n = self.problem.n_steps
+        if box is not None and not self.takes_box:
+            raise ConfigError(f"config error: ocp.solver: {self.name} takes no window box; use ipopt_gn or ipopt_exact")
         t0 = time.perf_counter()
         if guess is None:
             gx, gu = self.initial_guess(x0, pvec)
@@ -166,12 +175,13 @@ class OcpSolver:
                 raise ValueError(f"guess must be (x ({n + 1}, 6), u ({n}, 2)), got {gx.shape}, {gu.shape}")
         fallback = False
         try:
-            x, u, status, success, iters = self._solve(x0, pvec, gx, gu)
+            x, u, status, success, iters = self._solve(x0, pvec, gx, gu, box)
             if not success and self._fallback_solver() is not None:
                 # Gauss-Newton drops the constraints' curvature; near some optima that
                 # makes IPOPT cycle at a tiny barrier. The exact Hessian finishes from
                 # the last iterate in ~20 iterations (docs/ocp.md).
-                fx, fu, status, success, more = self._fallback_solver()._solve(x0, pvec, np.asarray(x), np.asarray(u))
+                fx, fu, status, success, more = self._fallback_solver()._solve(x0, pvec, np.asarray(x),
+                                                                               np.asarray(u), box)
                 x, u, iters, fallback = fx, fu, iters + more, True
         except Exception as exc:  # noqa: BLE001 - a failed solve is data, not a crash
             x, u = gx.copy(), gu.copy()
@@ -184,7 +194,7 @@ class OcpSolver:
             x=x, u=u,
             cost=float(trajectory_cost(x, u, self.problem.Q, self.problem.R, self.problem.dt)),
             status=status, success=bool(success), iterations=int(iters), solve_time=elapsed,
-            constraint_violation=self.constraint_violation(x, u, pvec), fallback=fallback,
+            constraint_violation=self.constraint_violation(x, u, pvec, box), fallback=fallback,
         )
 
     def _fallback_solver(self) -> "OcpSolver | None":
@@ -195,8 +205,9 @@ class OcpSolver:
         """Build everything a solve may need (e.g. a fallback's compiled library) now."""
         self._fallback_solver()
 
-    def constraint_violation(self, x: np.ndarray, u: np.ndarray, params: PlantParams | np.ndarray) -> float:
-        """Largest shooting gap ``|F(x_k, u_k) − x_{k+1}|`` or bound violation."""
+    def constraint_violation(self, x: np.ndarray, u: np.ndarray, params: PlantParams | np.ndarray,
+                             box: WindowBox | None = None) -> float:
+        """Largest shooting gap ``|F(x_k, u_k) − x_{k+1}|`` or bound violation (``box`` included)."""
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(u))):
             return float("inf")
         pr = self.problem
@@ -206,9 +217,13 @@ class OcpSolver:
         for _ in range(pr.substeps):
             xn = self._plant.step(xn, u, h, params=np.broadcast_to(pvec, (len(u), N_PARAMS)))
         gap = float(np.abs(xn - x[1:]).max(initial=0.0))
-        return max(gap, pr.bound_violation(x, u))
+        worst = max(gap, pr.bound_violation(x, u))
+        if box is not None:
+            lo, hi = pr.window_box(box)
+            worst = max(worst, float(np.max(np.maximum(x[1:] - hi, lo - x[1:]), initial=0.0)))
+        return worst
 
-    def _solve(self, x0, pvec, gx, gu):  # pragma: no cover - abstract
+    def _solve(self, x0, pvec, gx, gu, box):  # pragma: no cover - abstract
         raise NotImplementedError
 
 
@@ -250,11 +265,17 @@ def _build_nlp(problem: OcpProblem) -> _Nlp:
     return _Nlp(w=ca.vec(W), p=P, f=f, g=ca.vec(gaps), h_diag=h_diag)
 
 
-def _bounds(problem: OcpProblem) -> tuple[np.ndarray, np.ndarray]:
+def _bounds(problem: OcpProblem, box: WindowBox | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds of ``w = [u_0, x_1, …, u_{N-1}, x_N]``, each (8N,)."""
     n = problem.n_steps
     ul, uu = problem.u_bounds()
-    xl, xu = problem.x_bounds()
-    return np.tile(np.concatenate([ul, xl]), n), np.tile(np.concatenate([uu, xu]), n)
+    if box is None:
+        xl, xu = problem.x_bounds()
+        return np.tile(np.concatenate([ul, xl]), n), np.tile(np.concatenate([uu, xu]), n)
+    xl, xu = problem.window_box(box)
+    lo = np.hstack([np.tile(ul, (n, 1)), xl]).ravel()
+    hi = np.hstack([np.tile(uu, (n, 1)), xu]).ravel()
+    return lo, hi
 
 
 def _pack(gx: np.ndarray, gu: np.ndarray) -> np.ndarray:
@@ -548,12 +569,12 @@ class IpoptSolver(OcpSolver):
             self._fallback = IpoptSolver(self.problem, hessian="exact", **self._fallback_args)
         return self._fallback
 
-    def _solve(self, x0, pvec, gx, gu):
+    def _solve(self, x0, pvec, gx, gu, box):
+        lbw, ubw = (self._lbw, self._ubw) if box is None else _bounds(self.problem, box)
         w0 = _pack(gx, gu)
         # Start strictly inside the bounds (IPOPT would push it anyway, less gently).
-        w0 = np.clip(w0, self._lbw, self._ubw)
-        sol = self._solver(x0=w0, p=np.concatenate([x0, pvec]), lbx=self._lbw, ubx=self._ubw,
-                           lbg=0.0, ubg=0.0)
+        w0 = np.clip(w0, lbw, ubw)
+        sol = self._solver(x0=w0, p=np.concatenate([x0, pvec]), lbx=lbw, ubx=ubw, lbg=0.0, ubg=0.0)
         st = self._solver.stats()
         x, u = _unpack(np.asarray(sol["x"]).ravel(), x0, self._n)
         return x, u, str(st.get("return_status", "unknown")), bool(st.get("success", False)), int(st.get("iter_count", 0))
@@ -568,6 +589,7 @@ class OptiNaiveSolver(OcpSolver):
     """
 
     name = "opti_naive"
+    takes_box = False
 
     def __init__(self, problem: OcpProblem, tol: float = 1e-6, max_iter: int = 3000,
                  max_cpu_time: float = 1e6, guess: str = "zero") -> None:
@@ -590,7 +612,7 @@ class OptiNaiveSolver(OcpSolver):
                     {"print_level": 0, "sb": "yes", "tol": tol, "max_iter": max_iter, "max_cpu_time": max_cpu_time})
         self._opti, self._X, self._U, self._P = opti, X, U, P
 
-    def _solve(self, x0, pvec, gx, gu):
+    def _solve(self, x0, pvec, gx, gu, box):
         opti = self._opti
         opti.set_value(self._P, np.concatenate([x0, pvec]))
         opti.set_initial(self._X, gx.T)
