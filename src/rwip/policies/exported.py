@@ -29,6 +29,7 @@ import contextlib
 import io
 import json
 import logging
+import math
 import os
 import warnings
 from pathlib import Path
@@ -226,11 +227,27 @@ def save_policy(net: PolicyNet, folder: Path, name: str, extra: dict[str, Any] |
     return meta
 
 
+#: The smallest ``policy.json`` for a window-mode model (FNN: window 1), as the error
+#: for a bare model file shows it.
+MINIMAL_META = '{"kind": "fnn", "window": 1, "with_currents": false}'
+
+#: Units a ``policy.json`` may declare per channel, as factors to rwip's SI units.
+ANGLE_UNITS = {"rad": 1.0, "deg": math.pi / 180.0}
+RATE_UNITS = {"rad/s": 1.0, "deg/s": math.pi / 180.0, "rpm": 2.0 * math.pi / 60.0}
+CURRENT_UNITS = {"A": 1.0, "mA": 1e-3}
+
+
 def read_meta(path: Path) -> dict[str, Any]:
     """Read a ``policy.json`` (raises :class:`PolicyFileError` naming it)."""
     path = Path(path)
     if not path.exists():
-        raise PolicyFileError(f"policy description not found: {path}")
+        raise PolicyFileError(
+            f"policy description not found: {path}. A model file needs a policy.json beside it; the minimal "
+            f"one for a feed-forward network on the six states is {MINIMAL_META} (window W > 1 for a window "
+            "model; a stateful recurrent cell needs \"mode\": \"stateful\" and \"state\"). Optional: "
+            "\"state_order\" (the six states in the model's input order), \"state_units\" (deg, deg/s, rpm), "
+            "\"current_order\" ([\"i2\", \"i1\"] if swapped) and \"current_units\" (A or mA); see docs/evaluation.md, "
+            "\"Bring your own controller\"")
     try:
         meta = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
@@ -314,8 +331,95 @@ def load_policy(path: str | Path, backend: Backend | None = None, name: str | No
     except Exception as exc:  # ORT and TorchScript raise their own types for a bad file
         raise PolicyFileError(f"cannot load {target}: {exc}") from None
     label = name or meta.get("name", folder.name)
+    channels = ChannelMap.from_meta(meta, folder / POLICY_JSON)
     if stateful:
         st = meta["state"]
-        return StatefulPolicy(runner, int(st["layers"]), int(st["hidden"]), len(st["names"]),
-                              bool(meta["with_currents"]), name=label, kind=meta["kind"])
-    return WindowPolicy(runner, int(meta["window"]), bool(meta["with_currents"]), name=label, kind=meta["kind"])
+        policy: Policy = StatefulPolicy(runner, int(st["layers"]), int(st["hidden"]), len(st["names"]),
+                                        bool(meta["with_currents"]), name=label, kind=meta["kind"])
+    else:
+        policy = WindowPolicy(runner, int(meta["window"]), bool(meta["with_currents"]), name=label,
+                              kind=meta["kind"])
+    return policy if channels.identity else ChannelAdapter(policy, channels)
+
+
+class ChannelMap:
+    """The channel order and units a foreign model expects (``policy.json``'s optional
+    ``state_order``, ``state_units``, ``current_order``, ``current_units``).
+
+    Parameters
+    ----------
+    in_order : ndarray of int, (6,)
+        Model input j is rwip state ``in_order[j]``.
+    in_scale : ndarray, (6,)
+        Model input j = rwip state (SI) / ``in_scale[j]`` (e.g. π/180 for degrees).
+    out_order : ndarray of int, (2,)
+        Model output j is rwip current ``out_order[j]``.
+    out_scale : ndarray, (2,)
+        rwip current (A) = model output j · ``out_scale[j]``.
+    """
+
+    def __init__(self, in_order, in_scale, out_order, out_scale) -> None:
+        self.in_order = np.asarray(in_order, dtype=int)
+        self.in_scale = np.asarray(in_scale, dtype=float)
+        self.out_order = np.asarray(out_order, dtype=int)
+        self.out_scale = np.asarray(out_scale, dtype=float)
+
+    @property
+    def identity(self) -> bool:
+        return (np.array_equal(self.in_order, np.arange(6)) and np.all(self.in_scale == 1.0)
+                and np.array_equal(self.out_order, np.arange(2)) and np.all(self.out_scale == 1.0))
+
+    @classmethod
+    def from_meta(cls, meta: dict[str, Any], path: Path) -> "ChannelMap":
+        """Read and check the optional fields (raises :class:`PolicyFileError` naming the key)."""
+        from rwip.plant.model import INPUT_NAMES, STATE_NAMES
+
+        def order(key: str, names: tuple[str, ...]) -> np.ndarray:
+            given = meta.get(key, list(names))
+            if sorted(given) != sorted(names):
+                raise PolicyFileError(f"{path}: \"{key}\" must list each of {list(names)} once (got {given})")
+            return np.array([names.index(n) for n in given])
+
+        in_order = order("state_order", STATE_NAMES)
+        out_order = order("current_order", INPUT_NAMES)
+        units = meta.get("state_units", {})
+        if not isinstance(units, dict):
+            raise PolicyFileError(f"{path}: \"state_units\" must map state names to units (got {units!r})")
+        in_scale = np.ones(6)
+        for name, unit in units.items():
+            if name not in STATE_NAMES:
+                raise PolicyFileError(f"{path}: \"state_units\": unknown state {name!r} (states: {list(STATE_NAMES)})")
+            table = ANGLE_UNITS if name in ("theta1", "theta2") else RATE_UNITS
+            if unit not in table:
+                raise PolicyFileError(f"{path}: \"state_units\".{name}: unit {unit!r} not one of {list(table)}")
+            in_scale[list(in_order).index(STATE_NAMES.index(name))] = table[unit]
+        out_unit = meta.get("current_units", "A")
+        if out_unit not in CURRENT_UNITS:
+            raise PolicyFileError(f"{path}: \"current_units\": {out_unit!r} not one of {list(CURRENT_UNITS)}")
+        return cls(in_order, in_scale, out_order, np.full(2, CURRENT_UNITS[out_unit]))
+
+
+class ChannelAdapter(Policy):
+    """A policy in its own channel order and units, seen in rwip's (:class:`ChannelMap`).
+
+    ``act(x)``: ``x (B, 6)`` in rwip's order and SI units -> ``u (B, 2)`` A as [i1, i2].
+    A model that feeds back its previous currents gets them in its own order and units.
+    """
+
+    def __init__(self, inner: Policy, channels: ChannelMap) -> None:
+        self.inner = inner
+        self.channels = channels
+        self.name = inner.name
+        self.kind = getattr(inner, "kind", "nn")
+
+    def reset(self, batch: int) -> None:
+        super().reset(batch)
+        self.inner.reset(batch)
+
+    def act(self, x: np.ndarray) -> np.ndarray:
+        c = self.channels
+        x = np.atleast_2d(np.asarray(x, dtype=float))
+        y = self.inner.act(x[:, c.in_order] / c.in_scale)
+        u = np.empty_like(y)
+        u[:, c.out_order] = y * c.out_scale
+        return u
