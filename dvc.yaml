@@ -184,6 +184,65 @@ stages:
       - reports/evaluate/plots/cost_ratio.csv: {x: traj_id, y: cost_ratio, template: scatter, cache: false}
       - reports/evaluate/plots/success_plane.csv: {x: theta1_0, y: theta2_0, template: scatter, cache: false}
 
+  # The robustness benchmark: unfiltered random states, the parameter map, and the
+  # achievable ceiling (docs/evaluation.md, "Robustness"). The ceiling depends on no
+  # model, so retraining never re-solves it.
+  ceiling:
+    cmd: python -m rwip.stages.ceiling --config-dir . --config-name params
+    deps:
+      - data/identify/plant.yaml
+      - src/rwip/evaluation/ceiling.py
+      - src/rwip/evaluation/protocols.py
+      - src/rwip/evaluation/success.py
+      - src/rwip/ocp
+      - src/rwip/plant
+      - src/rwip/casadi_build.py
+      - src/rwip/data/shards.py
+      - src/rwip/data/trajectories.py
+      - src/rwip/parallel.py
+      - src/rwip/stages/ceiling.py
+    # Not `parallel`: the verdicts do not depend on the worker count.
+    params:
+      - plant
+      - ocp
+      - sampling.theta_max
+      - sampling.thetadot_max
+      - sampling.phidot_max
+      - sampling.perturbation
+      - evaluate.success
+      - robustness.seed
+      - robustness.random
+      - robustness.map
+      - robustness.ceiling
+    outs:
+      - data/ceiling/steps: {persist: true}
+      - data/ceiling/meta: {persist: true}
+    metrics:
+      - data/ceiling/metrics.json: {cache: false}
+
+  robustness:
+    cmd: python -m rwip.stages.robustness --config-dir . --config-name params
+    deps:
+      - data/identify/plant.yaml
+      - data/ceiling/meta
+      - models/fnn_nominal
+      - models/rnn_nominal
+      - models/lstm_robust
+      - src/rwip/evaluation
+      - src/rwip/policies
+      - src/rwip/plant
+      - src/rwip/ocp
+      - src/rwip/data/shards.py
+      - src/rwip/data/trajectories.py
+      - src/rwip/stages/robustness.py
+    params: [evaluate, ocp, plant, sampling, robustness]
+    outs:
+      - reports/robustness/results.parquet
+      - reports/robustness/tables
+      - reports/robustness/figures
+    metrics:
+      - reports/robustness/metrics.json: {cache: false}
+
   rig_trials:
     cmd: python -m rwip.stages.rig_trials --config-dir . --config-name params
     deps:
@@ -230,6 +289,10 @@ stages:
       - reports/evaluate/metrics.json
       - reports/evaluate/tables
       - reports/evaluate/figures
+      - reports/robustness/metrics.json
+      - reports/robustness/tables
+      - reports/robustness/figures
+      - data/ceiling/metrics.json
       - data/rig_trials/metrics.json
       - data/rig_trials/table_4_5.json
       - data/rig_trials/table_4_6.json
@@ -253,6 +316,7 @@ stages:
       - filter
       - model
       - evaluate
+      - robustness
       - rig
       - train.jobs
       - scale_name

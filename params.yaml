@@ -146,6 +146,7 @@ evaluate:
   policies:
   - free
   - lqr
+  - lqr_true
   - ocp_replay
   - mpc
   - fnn_nominal
@@ -174,6 +175,51 @@ evaluate:
   response_traj: 0
   backend: onnx
   torch_threads: 1
+robustness:
+  seed: 20261215
+  random:
+    n: 500
+    sets:
+    - nominal
+    - perturbed
+  map:
+    n: 200
+    mass_frac:
+    - 0.0
+    - 0.1
+    - 0.2
+    - 0.3
+    - 0.45
+    - 0.6
+    spring_scale:
+    - 1.0
+    - 0.9
+    - 0.8
+    - 0.7
+    - 0.6
+    friction_scale:
+    - 1.0
+    rest_offset:
+    - 0.0
+  ceiling:
+    random_n: 500
+    map_n: 20
+    tighten: 0.98
+    max_cpu_time: 4.0
+    shard_size: 50
+  mpc:
+    random_n: 10
+  compare:
+  - - robust_nn
+    - nominal_nn
+  - - nominal_nn
+    - lqr
+  - - robust_nn
+    - lqr
+  - - nominal_nn
+    - lqr_true
+  - - robust_nn
+    - lqr_true
 rig:
   kind: twin
   rate_hz: 100.0

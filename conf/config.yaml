@@ -8,6 +8,7 @@ defaults:
   - model: thesis
   - train: thesis
   - evaluate: thesis
+  - robustness: thesis
   - rig: twin
   - tracking: mlflow
   - parallel: local

@@ -1,8 +1,9 @@
 # Closed-loop evaluation (§4.3.1). Documented in docs/evaluation.md.
-# Built-in policies: free (zero current), lqr (discrete LQR of the nominal plant),
+# Built-in policies: free (zero current), lqr (discrete LQR of the nominal plant), lqr_true
+# (the LQR of each test plant's own linearisation: an oracle),
 # ocp_replay (the OCP's open-loop currents), mpc (receding-horizon OCP); any other
 # name is a trained model under models/<name>.
-policies: [free, lqr, ocp_replay, mpc, fnn_nominal, rnn_nominal, lstm_robust]
+policies: [free, lqr, lqr_true, ocp_replay, mpc, fnn_nominal, rnn_nominal, lstm_robust]
 extra_policies: []      # paths to TorchScript (.pt) / ONNX (.onnx) files or model folders
 sets: [nominal, perturbed]
 n_test: 500             # first n_test held-out trajectories of each set

@@ -18,6 +18,11 @@ evaluate:
   n_test: 20
   table_n: 20
   mpc: {n_traj: 2}
+robustness:
+  random: {n: 20}
+  map: {n: 10}
+  ceiling: {random_n: 10, map_n: 2, max_cpu_time: 2.0, shard_size: 10}
+  mpc: {random_n: 1}
 rig:
   sysid: {duration: 3.0, spindown_time: 8.0}
   trials: {n_positions: 2}

@@ -75,6 +75,14 @@ class Paths:
         """Closed-loop evaluation results (``reports/evaluate``)."""
         return self._pick(write) / "reports" / "evaluate"
 
+    def ceiling(self, write: bool = False) -> Path:
+        """The achievable ceiling's solves (``data/ceiling``)."""
+        return self._pick(write) / "data" / "ceiling"
+
+    def robustness(self, write: bool = False) -> Path:
+        """The robustness benchmark (``reports/robustness``)."""
+        return self._pick(write) / "reports" / "robustness"
+
     def rig_trials(self, write: bool = False) -> Path:
         """Rig trial logs and tables (``data/rig_trials``)."""
         return self._pick(write) / "data" / "rig_trials"

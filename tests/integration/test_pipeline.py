@@ -147,3 +147,24 @@ def test_queued_experiments_run_and_show(pipeline):
     shown = json.loads(sh(["dvc", "exp", "show", "--json"], pipeline).stdout)
     text = json.dumps(shown)
     assert '"n_positions": 1' in text and '"n_positions": 3' in text, text[:2000]
+
+
+def test_report_leads_with_the_robustness_benchmark_and_quotes_its_numbers(pipeline):
+    md = (pipeline / "reports" / "report" / "report.md").read_text()
+    first = re.search(r"^## (.+)$", md, re.M)
+    assert first and first.group(1).startswith("Robustness"), first
+    metrics = json.loads((pipeline / "reports" / "robustness" / "metrics.json").read_text())
+    rows = json.loads((pipeline / "reports" / "robustness" / "tables" / "random.json").read_text())["rows"]
+    res = pd.read_parquet(pipeline / "reports" / "robustness" / "results.parquet")
+    for r in rows:
+        part = res[(res["protocol"] == "random") & (res["group"] == r["set"]) & (res["policy"] == r["policy"])]
+        assert r["successes"] == int(part["success"].sum()) and r["n"] == len(part)
+        s = metrics["summary"]["random"][r["set"]][r["policy"]]["success"]
+        assert s["k"] == r["successes"]
+        # The report prints the same count in the row of that policy and set.
+        assert re.search(rf"\| {re.escape(r['policy'])} \|[^\n]*\| {r['n']} \| {r['successes']} \|", md), r
+    assert metrics["findings"], "no generated sentences"
+    for sentence in metrics["findings"]:
+        assert sentence in md
+    ceiling = json.loads((pipeline / "data" / "ceiling" / "metrics.json").read_text())
+    assert ceiling["n"] == ceiling["achievable"] + ceiling["infeasible"] + ceiling["undecided"] > 0

@@ -142,6 +142,29 @@ def _rig(paths: Paths, cfg) -> None:
     write_json(out / "metrics.json", {"n_trials": len(results), "wall_time_s": 20.0})
 
 
+def _robustness(paths: Paths) -> None:
+    """``data/ceiling`` and ``reports/robustness``: the real stages' library calls at a tiny
+    size, with the LQRs standing in for the networks' roles."""
+    from rwip.data.shards import ShardStore
+    from rwip.evaluation.ceiling import ceiling_metrics, ceiling_spec, solve_ceiling
+    from rwip.evaluation.policies import PolicyFactory
+    from rwip.evaluation.protocols import all_groups
+    from rwip.evaluation.robustness import RobustnessInputs, run_robustness
+
+    cfg = compose([*OVERRIDES, "robustness.random.n=6", "robustness.map.n=2", "robustness.ceiling.random_n=2",
+                   "robustness.ceiling.map_n=1", "robustness.map.mass_frac=[0.0,0.3]",
+                   "robustness.map.spring_scale=[1.0,0.7]", "evaluate.policies=[free,lqr,lqr_true]",
+                   "evaluate.roles.nominal_nn=lqr", "evaluate.roles.robust_nn=lqr_true"])
+    nominal = cfg.plant.params.to_params()
+    groups = all_groups(cfg, nominal)
+    meta, info = solve_ceiling(ceiling_spec(cfg, groups), ShardStore(paths.ceiling(write=True)), None)
+    write_json(paths.ceiling(write=True) / "metrics.json", {**ceiling_metrics(meta), **info})
+    out = paths.robustness(write=True)
+    m = run_robustness(cfg, paths, out, factory=PolicyFactory(cfg, paths, nominal=nominal),
+                       inputs=RobustnessInputs(groups, meta))
+    write_json(out / "metrics.json", m)
+
+
 @pytest.fixture(scope="module")
 def project(tmp_path_factory):
     """A project root with every upstream output of a quick run (synthetic)."""
@@ -153,6 +176,7 @@ def project(tmp_path_factory):
     _data(paths, cfg, rng)
     results = _evaluate(paths, cfg, rng)
     _rig(paths, cfg)
+    _robustness(paths)
     return root, cfg, results
 
 
@@ -180,8 +204,15 @@ def test_report_has_all_six_tables_with_numbers_and_figures(project, tmp_path):
     m = result.metrics
     assert m["tables_with_numbers"] == 6 and m["tables_complete"] is True, m["tables"]
     assert m["inputs_missing"] == 0
-    for caption in ("Data:", "OCP solver statistics", "Filter rules", "Training:", "Relative cost", "Wall time"):
+    for caption in ("Data:", "OCP solver statistics", "Filter rules", "Training:", "Relative cost", "Wall time",
+                    "Table 4.4 on random initial conditions", "Paired comparisons", "The parameter map",
+                    "The achievable ceiling"):
         assert f"**{caption}" in text, caption
+    # The robustness benchmark leads, with the thesis's Table 4.4 beside its random protocol.
+    assert re.search(r"^## (.+)$", text, re.M).group(1).startswith("Robustness")
+    t44r = result.built["4.4_random"].table.frame
+    assert {"free", "lqr", "lqr_true"} <= set(t44r["policy"])
+    assert set(t44r.loc[t44r["policy"] == "lqr", "thesis successes"]) == {478, 233}
     # Baselines are extra rows of Tables 4.2-4.4 (and lqr of 4.5).
     t44 = result.built["4.4"].table.frame
     assert {"free", "lqr", "ocp_replay"} <= set(t44["policy"]) and "baseline" in set(t44["role"])
@@ -192,7 +223,9 @@ def test_report_has_all_six_tables_with_numbers_and_figures(project, tmp_path):
     fig_ref = re.search(r"!\[Fig 4-5[^\]]*\]\(([^)]+)\)", text).group(1)
     assert (result.markdown.parent / fig_ref).resolve() == (root / "reports/evaluate/figures/fig_4_5.png").resolve()
     page = result.html.read_text()
-    assert page.count("data:image/png;base64,") == m["figures_embedded"] == 3
+    # Fig 4-2, 4-5, one plane; the maps of lqr and lqr_true (the stand-in roles) and the ceiling.
+    assert page.count("data:image/png;base64,") == m["figures_embedded"] == 6
+    assert "Parameter map, nominal LQR (lqr)" in text and "Parameter map: the achievable ceiling" in text
     assert "Not drawn" in text and "Fig 4-3" in text  # the figures the fake evaluation did not draw
     # Methods come from the configuration.
     assert f"{cfg.evaluate.success.theta_max:g} rad" in text and "J = dt" in text

@@ -261,6 +261,68 @@ class EvaluateSection(_Section):
         return self
 
 
+# ---------------------------------------------------------------- robustness
+class RandomProtocol(_Section):
+    n: int = Field(ge=1, description="unfiltered initial states per set")
+    sets: list[Literal["nominal", "perturbed"]] = Field(
+        min_length=1, description="nominal: the nominal plant; perturbed: a plant per state drawn from "
+                                  "sampling.perturbation")
+
+
+class MapProtocol(_Section):
+    n: int = Field(ge=1, description="initial states per cell, the same in every cell")
+    mass_frac: list[float] = Field(min_length=1, description="added mass, fraction of m_p, at the holder")
+    spring_scale: list[float] = Field(min_length=1, description="factor on k1, k2")
+    friction_scale: list[float] = Field(min_length=1, description="factor on b1, b2")
+    rest_offset: list[float] = Field(min_length=1, description="spring rest angle theta1_0 = theta2_0, rad")
+
+    @model_validator(mode="after")
+    def _axes(self) -> "MapProtocol":
+        for key, lo, hi in (("mass_frac", 0.0, 2.0), ("spring_scale", 0.05, 2.0), ("friction_scale", 0.0, 5.0),
+                            ("rest_offset", -0.2, 0.2)):
+            values = getattr(self, key)
+            bad = [v for v in values if not lo <= v <= hi]
+            if bad:
+                raise ValueError(f"robustness.map.{key}: values must lie in [{lo}, {hi}] (got {bad})")
+            if len(set(values)) != len(values):
+                raise ValueError(f"robustness.map.{key}: duplicate values {values}")
+        return self
+
+
+class CeilingSection(_Section):
+    random_n: int = Field(ge=0, description="first states of each random set whose ceiling is solved")
+    map_n: int = Field(ge=0, description="first states of each map cell whose ceiling is solved")
+    tighten: float = Field(gt=0.5, le=1.0, description="factor on the criterion's bounds inside the OCP")
+    max_cpu_time: float = Field(gt=0, description="s per solve; an undecided solve counts as not achievable")
+    shard_size: int = Field(ge=1, description="states per shard and per Dask task")
+
+
+class RobustnessMpc(_Section):
+    random_n: int = Field(ge=0, description="first states of each random set run under MPC")
+
+
+class RobustnessSection(_Section):
+    seed: int = Field(ge=0)
+    random: RandomProtocol
+    map: MapProtocol
+    ceiling: CeilingSection
+    mpc: RobustnessMpc
+    compare: list[list[str]] = Field(description="pairs [a, b] of policies or roles for the paired tests")
+
+    @model_validator(mode="after")
+    def _pairs(self) -> "RobustnessSection":
+        for pair in self.compare:
+            if len(pair) != 2 or pair[0] == pair[1]:
+                raise ValueError(f"robustness.compare: each entry must be two different names (got {pair})")
+        if self.ceiling.random_n > self.random.n:
+            raise ValueError(f"robustness.ceiling.random_n ({self.ceiling.random_n}) must be <= "
+                             f"robustness.random.n ({self.random.n})")
+        if self.ceiling.map_n > self.map.n:
+            raise ValueError(f"robustness.ceiling.map_n ({self.ceiling.map_n}) must be <= "
+                             f"robustness.map.n ({self.map.n})")
+        return self
+
+
 # ----------------------------------------------------------------------- rig
 class SafetySection(_Section):
     angle_limit: float = Field(gt=0, le=math.pi / 2)
@@ -300,6 +362,7 @@ class RwipConfig(_Section):
     model: ModelSection
     train: TrainSection
     evaluate: EvaluateSection
+    robustness: RobustnessSection
     rig: RigSection
     tracking: TrackingSection
     parallel: ParallelSection

@@ -9,7 +9,8 @@ no display and no global pyplot state are involved.
   (successful runs, one panel per parameter set);
 * Figs 4-6..4-9: initial (θ1, θ2) of successful (blue) and failed (red) runs — nominal
   NN / robust NN on the nominal / changed parameters; the same plane for every other
-  evaluated policy as ``plane_<policy>_<set>.png``.
+  evaluated policy as ``plane_<policy>_<set>.png``;
+* the robustness benchmark's parameter map (:func:`map_figure`).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from typing import Mapping
 import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
+from matplotlib.patches import Rectangle
 
 SET_TITLES = {"nominal": "nominal parameters", "perturbed": "changed parameters"}
 
@@ -111,3 +113,56 @@ def success_plane(df: pd.DataFrame, path: Path, title: str) -> Path:
 
 
 __all__ = ["response_figure", "cost_histogram", "success_plane", "SET_TITLES"]
+
+
+def map_figure(cells: pd.DataFrame, path: Path, title: str, value: str = "success_rate") -> Path:
+    """Heat map of one policy over the parameter map (robustness benchmark).
+
+    Parameters
+    ----------
+    cells : DataFrame
+        One row per cell (:func:`rwip.evaluation.robustness.map_table` of one policy):
+        ``mass_frac``, ``spring_scale``, ``friction_scale``, ``rest_offset``, ``in_box``,
+        ``success_rate``, ``ceiling_rate`` (and ``of_ceiling``).
+    path : Path
+        PNG to write.
+    title : str
+        Policy name (or ``ceiling``).
+    value : str
+        Column coloured: ``success_rate`` (cells also print the ceiling) or ``ceiling_rate``.
+
+    Notes
+    -----
+    One panel per (friction scale, rest offset); mass on x, spring scale on y. Cells
+    inside the training distribution (``sampling.perturbation``) are outlined.
+    """
+    slices = list(cells.groupby(["friction_scale", "rest_offset"], sort=True))
+    fig = Figure(figsize=(4.6 * len(slices) + 0.8, 4.2))
+    axes = fig.subplots(1, len(slices), squeeze=False)[0]
+    image = None
+    for ax, ((friction, offset), part) in zip(axes, slices):
+        masses = sorted(part["mass_frac"].unique())
+        springs = sorted(part["spring_scale"].unique(), reverse=True)
+        grid = np.full((len(springs), len(masses)), np.nan)
+        for _, r in part.iterrows():
+            i, j = springs.index(r["spring_scale"]), masses.index(r["mass_frac"])
+            grid[i, j] = r[value]
+            text = f"{100 * r[value]:.0f}" if r[value] == r[value] else "–"
+            if value == "success_rate" and r["ceiling_rate"] == r["ceiling_rate"]:
+                text += f"\n({100 * r['ceiling_rate']:.0f})"
+            ax.text(j, i, text, ha="center", va="center", fontsize=7,
+                    color="white" if (r[value] == r[value] and r[value] < 0.45) else "black")
+            if r["in_box"]:
+                ax.add_patch(Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, lw=2.0, ec="red"))
+        image = ax.imshow(grid, vmin=0, vmax=1, cmap="viridis", aspect="auto")
+        ax.set_xticks(range(len(masses)), [f"{m:g}" for m in masses])
+        ax.set_yticks(range(len(springs)), [f"{k:g}" for k in springs])
+        ax.set_xlabel("added mass (fraction of m_p)")
+        ax.set_ylabel("spring scale")
+        ax.set_title(f"friction ×{friction:g}, offset {offset:g} rad", fontsize=9)
+    what = "success % (ceiling %)" if value == "success_rate" else "achievable %"
+    fig.suptitle(f"{title}: {what}; outlined red: training box", fontsize=10)
+    if image is not None:
+        fig.colorbar(image, ax=list(axes), fraction=0.04)
+    return _save(fig, path)
+

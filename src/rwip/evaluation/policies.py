@@ -8,6 +8,9 @@ Built-in names:
     Discrete LQR (the OCP's Q, R on its dt) of the *nominal* plant's linearisation at
     the upright origin, saturated at ``plant.i_max`` — one gain for every test plant,
     like a deployed controller that does not know the perturbation.
+``lqr_true``
+    The discrete LQR of each test plant's *own* linearisation (an oracle that knows
+    the plant), saturated at ``plant.i_max``.
 ``ocp_replay``
     The OCP's own optimal currents of each test trajectory, open loop (a consistency
     check of simulator vs OCP; see :mod:`rwip.policies.replay`).
@@ -32,12 +35,12 @@ from rwip.evaluation.data import TestSet
 from rwip.paths import Paths
 from rwip.plant.params import PlantParams
 from rwip.plant.plant import Plant
-from rwip.policies.base import Policy, ZeroPolicy, lqr_policy
+from rwip.policies.base import Policy, ZeroPolicy, lqr_policy, plant_lqr_policy
 from rwip.policies.replay import ReplayPolicy
 
 log = logging.getLogger(__name__)
 
-BUILTIN = ("free", "lqr", "ocp_replay", "mpc")
+BUILTIN = ("free", "lqr", "lqr_true", "ocp_replay", "mpc")
 
 
 def _grid_multiple(value: float, step: float) -> bool:
@@ -141,7 +144,8 @@ class PolicyFactory:
         return self._loaded[label]
 
     # ----------------------------------------------------------------- public
-    def build(self, name: str, test_set: TestSet, extra_path: str | None = None) -> tuple[Policy, TestSet]:
+    def build(self, name: str, test_set: TestSet, extra_path: str | None = None,
+              mpc_n: int | None = None) -> tuple[Policy, TestSet]:
         """The policy ``name`` for ``test_set`` and the trajectories it runs on.
 
         Parameters
@@ -151,6 +155,8 @@ class PolicyFactory:
         test_set : TestSet
         extra_path : str, optional
             Path of an extra policy.
+        mpc_n : int, optional
+            States run under ``mpc`` (default ``evaluate.mpc.n_traj``).
 
         Returns
         -------
@@ -164,12 +170,16 @@ class PolicyFactory:
             return ZeroPolicy(), test_set
         if name == "lqr":
             return self.lqr(), test_set
+        if name == "lqr_true":
+            ocp = self.cfg.ocp
+            return plant_lqr_policy(self.plant, test_set.params, ocp.Q, ocp.R, ocp.dt, self.cfg.plant.i_max), test_set
         if name == "ocp_replay":
             return ReplayPolicy(test_set.u_ocp), test_set
         if name == "mpc":
             from rwip.policies.mpc import MpcPolicy
 
-            sub = test_set.head(min(self.cfg.evaluate.mpc.n_traj, len(test_set)))
+            n = self.cfg.evaluate.mpc.n_traj if mpc_n is None else mpc_n
+            sub = test_set.head(min(n, len(test_set)))
             return MpcPolicy(self.mpc_solver(), sub.params, self.cfg.evaluate.mpc.recompute_every), sub
         return self.trained(name), test_set
 

@@ -1,11 +1,11 @@
-"""Statistics of evaluation results: Wilson score intervals and cost-ratio summaries."""
+"""Statistics of evaluation results: Wilson intervals, paired exact McNemar tests, cost ratios."""
 
 from __future__ import annotations
 
 import math
 
 import numpy as np
-from scipy.stats import norm
+from scipy.stats import binom, norm
 
 
 def wilson_interval(successes: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
@@ -71,4 +71,38 @@ def ratio_summary(ratio: np.ndarray) -> dict[str, float | int]:
     }
 
 
-__all__ = ["wilson_interval", "ratio_summary"]
+def mcnemar_exact(a: np.ndarray, b: np.ndarray) -> dict[str, float | int]:
+    """Exact McNemar test of two policies' successes on the same states.
+
+    Only the discordant states carry information: ``n_ab`` where ``a`` succeeds and
+    ``b`` fails, ``n_ba`` the reverse. Under the null hypothesis that both policies
+    succeed equally often, ``n_ab ~ Binomial(n_ab + n_ba, 1/2)``; the two-sided p-value
+    is ``min(1, 2 · P(X ≤ min(n_ab, n_ba)))`` (McNemar, Psychometrika 12 (1947); the
+    exact form of Fagerland et al., BMC Med. Res. Methodol. 13 (2013)).
+
+    Parameters
+    ----------
+    a, b : ndarray of bool, (B,)
+        Success of each policy on the same B states.
+
+    Returns
+    -------
+    dict
+        ``n`` (states), ``a_only`` (n_ab), ``b_only`` (n_ba), ``both``, ``neither``,
+        ``diff`` (success-rate difference a − b) and ``p_value`` (1.0 without
+        discordant states).
+    """
+    a = np.asarray(a, dtype=bool)
+    b = np.asarray(b, dtype=bool)
+    if a.shape != b.shape or a.ndim != 1:
+        raise ValueError(f"mcnemar_exact: a and b must be 1-D of the same length, got {a.shape} and {b.shape}")
+    n_ab = int((a & ~b).sum())
+    n_ba = int((~a & b).sum())
+    m = n_ab + n_ba
+    p = 1.0 if m == 0 else min(1.0, 2.0 * float(binom.cdf(min(n_ab, n_ba), m, 0.5)))
+    return {"n": int(a.size), "a_only": n_ab, "b_only": n_ba, "both": int((a & b).sum()),
+            "neither": int((~a & ~b).sum()), "diff": float(a.mean() - b.mean()) if a.size else math.nan,
+            "p_value": p}
+
+
+__all__ = ["wilson_interval", "ratio_summary", "mcnemar_exact"]

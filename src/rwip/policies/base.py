@@ -103,3 +103,56 @@ def lqr_policy(plant, q_diag, r_diag, dt: float, i_max: float = 3.0) -> LinearPo
     a, b = plant.linearize()
     k, _ = lqr_gain(a, b, np.diag(q_diag), np.diag(r_diag), dt)
     return LinearPolicy(k, i_max=i_max, name="lqr")
+
+
+class PlantLqrPolicy(Policy):
+    """Per-episode state feedback ``u_b = -K_b x_b``: each row has its own gain.
+
+    ``lqr_true`` of the evaluation: the discrete LQR of each test plant's *own*
+    linearisation, an oracle baseline that knows the plant it runs on.
+
+    Parameters
+    ----------
+    gains : ndarray, (B, 2, 6)
+        Feedback gain of each episode, A per state unit.
+    i_max : float
+        Saturation, A.
+    """
+
+    def __init__(self, gains: np.ndarray, i_max: float, name: str = "lqr_true") -> None:
+        self.gains = np.asarray(gains, dtype=float)
+        if self.gains.ndim != 3 or self.gains.shape[1:] != (2, 6):
+            raise ValueError(f"gains must have shape (B, 2, 6), got {self.gains.shape}")
+        self.i_max = i_max
+        self.name = name
+
+    def act(self, x: np.ndarray) -> np.ndarray:
+        x = np.atleast_2d(x)
+        if x.shape[0] != self.gains.shape[0]:
+            raise ValueError(f"{self.name}: {x.shape[0]} states for {self.gains.shape[0]} plant gains")
+        return np.clip(-np.einsum("bij,bj->bi", self.gains, x), -self.i_max, self.i_max)
+
+
+def plant_lqr_policy(plant, params: np.ndarray, q_diag, r_diag, dt: float, i_max: float,
+                     name: str = "lqr_true") -> PlantLqrPolicy:
+    """:class:`PlantLqrPolicy` with the discrete LQR of every row's plant (one design per
+    distinct plant).
+
+    Parameters
+    ----------
+    plant : Plant
+        Numeric front end (``linearize(params=…)``).
+    params : ndarray, (B, N_PARAMS)
+        The plant of each episode.
+    q_diag, r_diag : array_like, (6,) and (2,)
+        The OCP's weights, used per step on the grid ``dt``.
+    dt : float
+        Control period, s.
+    i_max : float
+        Saturation, A.
+    """
+    params = np.atleast_2d(np.asarray(params, dtype=float))
+    unique, inverse = np.unique(params, axis=0, return_inverse=True)
+    q, r = np.diag(q_diag), np.diag(r_diag)
+    designs = np.stack([lqr_gain(*plant.linearize(params=p), q, r, dt)[0] for p in unique])
+    return PlantLqrPolicy(designs[np.ravel(inverse)], i_max=i_max, name=name)

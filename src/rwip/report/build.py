@@ -137,6 +137,37 @@ def rig_figures(inputs: Inputs, paths: Paths, pub: Published) -> tuple[list[Figu
     return thesis, extra, missing
 
 
+#: Why the filtered protocol is kept, and what it does not measure.
+FILTERED_TEXT = (
+    "These are the held-out *filtered* trajectories: initial states whose 4 s optimum settled. The filter keeps "
+    "mostly easy, stiff plants, so this protocol cannot tell a robust controller from a nominal one; it is kept "
+    "for continuity with earlier runs. The thesis's Table 4.4 is headed 'random initial conditions': the "
+    "robustness section above measures that.")
+
+
+def robustness_figures(inputs: Inputs, paths: Paths, roles: dict[str, str]) -> tuple[list[Figure], str]:
+    """The map figures (robust NN, nominal NN, the LQRs, the ceiling) and the findings text."""
+    folder = paths.robustness() / "figures"
+    by_role = {v: k for k, v in roles.items()}
+    wanted = [(by_role.get("robust_nn"), "robust NN"), (by_role.get("nominal_nn"), "nominal NN"),
+              ("lqr", "nominal LQR"), ("lqr_true", "oracle LQR (each plant's own)")]
+    specs = [(folder / f"map_{p}.png", f"Parameter map, {title} ({p}): success % per cell, the cell's ceiling "
+              "in brackets; the training box outlined") for p, title in wanted if p]
+    specs.append((folder / "map_ceiling.png", "Parameter map: the achievable ceiling per cell"))
+    found, missing = _figures(inputs, specs)
+    notes: list[str] = []
+    doc = inputs.json(paths.robustness() / "metrics.json", "robustness", notes)
+    text = " ".join((doc or {}).get("findings", [])) if doc else " ".join(notes)
+    misses = (doc or {}).get("ceiling_misses") or {}
+    if any(misses.values()):
+        text += (" The ceiling found no certificate on some states a policy settles ("
+                 + ", ".join(f"{p}: {n}" for p, n in misses.items() if n)
+                 + "); they are counted as not achievable, so the ceiling here is a lower bound.")
+    if missing:
+        text += " " + _missing_figures_text(missing, "robustness")
+    return found, ("_Generated from the numbers below._ " + text).strip()
+
+
 def _policy_mass(rest: str) -> tuple[str, str]:
     """``lstm_robust_100g`` -> (``lstm_robust``, ``100 g``): the trial figures' file names."""
     policy, _, mass = rest.rpartition("_")
@@ -235,6 +266,10 @@ def build_report(cfg: RwipConfig, paths: Paths, out_dir: Path, thesis_path: Path
         "training": guarded("training", T.training_table, inputs, paths, pub, jobs, roles),
         "cost_ratio": guarded("cost_ratio", T.cost_ratio_table, inputs, paths, pub, roles),
         "wall_time": guarded("wall_time", T.wall_time_table, inputs, paths, sets, jobs),
+        "4.4_random": guarded("4.4_random", T.table_4_4_random, inputs, paths, pub),
+        "paired": guarded("paired", T.paired_table, inputs, paths),
+        "map": guarded("map", T.map_cells_table, inputs, paths, roles),
+        "ceiling": guarded("ceiling", T.ceiling_table, inputs, paths),
     }
 
     fig_4_2, miss_4_2 = _figures(inputs, [(paths.identify() / "fig_4_2.png",
@@ -250,7 +285,10 @@ def build_report(cfg: RwipConfig, paths: Paths, out_dir: Path, thesis_path: Path
                   f"`{inputs.rel(bench)}`, written by the `benchmarks/` scripts, not by the pipeline."
                   if bench.is_file() else "")
 
+    rb_figs, rb_text = robustness_figures(inputs, paths, roles)
     sections = [
+        _section("Robustness: random initial states, the parameter map and the achievable ceiling",
+                 [built["4.4_random"], built["paired"], built["ceiling"], built["map"]], rb_text, rb_figs),
         Section("Methods", methods_text(cfg)),
         Section("Errata and differences from the thesis", errata_text(cfg, pub)),
         _section("Data (§4.2.1)", [built["data"], built["solver"], built["rules"]]),
@@ -258,13 +296,13 @@ def build_report(cfg: RwipConfig, paths: Paths, out_dir: Path, thesis_path: Path
                  + _missing_figures_text(miss_4_2, "identify"), fig_4_2),
         _section("Training (§4.2.2-4.2.3)", [built["training"]]),
         _section("Nominal networks, FNN vs RNN (§4.2.3)", [built["4.2"], built["4.3"]]),
-        _section("Simulations (§4.3.1)", [built["4.4"], built["cost_ratio"]],
-                 _missing_figures_text(ev_missing, "evaluate"), ev_figs + ev_extra),
+        _section("Simulations on the filtered test trajectories (§4.3.1)", [built["4.4"], built["cost_ratio"]],
+                 FILTERED_TEXT + " " + _missing_figures_text(ev_missing, "evaluate"), ev_figs + ev_extra),
         _section("Experiments on the rig (§4.3.2)", [built["4.5"], built["4.6"]],
                  _missing_figures_text(rig_missing, "rig_trials"), rig_figs + rig_extra),
         _section("Wall time per stage", [built["wall_time"]], bench_text),
     ]
-    figures = fig_4_2 + ev_figs + ev_extra + rig_figs + rig_extra
+    figures = rb_figs + fig_4_2 + ev_figs + ev_extra + rig_figs + rig_extra
     metrics = report_metrics(built, inputs, figures)
     intro = _intro(cfg, paths.read_root, raw, metrics, pub, inputs)
     md, page = write_report(Path(out_dir), TITLE, intro, sections)

@@ -551,3 +551,117 @@ __all__ = [
     "table_4_6", "data_table", "solver_table", "rules_table", "training_table", "cost_ratio_table",
     "wall_time_table", "stage_names", "metrics_path", "pct", "ci_text", "overlap", "set_title",
 ]
+
+
+# ------------------------------------------------------------ robustness
+def table_4_4_random(inputs: Inputs, paths: Paths, pub: Published) -> Built:
+    """Table 4.4 on the ``random`` protocol (unfiltered random initial states), with the
+    achievable ceiling and the fraction of it each policy reaches, the thesis beside."""
+    out = Built()
+    t_n, t_succ = pub.table_4_4()
+    out.thesis_rows = sum(len(v) for v in t_succ.values())
+    doc = inputs.json(paths.robustness() / "tables" / "random.json", "robustness", out.notes)
+    if doc is None:
+        return out
+    rows = []
+    for r in _rows(doc):
+        n, k = int(r["n"]), int(r["successes"])
+        row = {"policy": r["policy"], "role": role_title(r.get("role") or ""), "parameters": set_title(r["set"]),
+               "n": n, "successes": k, "success rate": pct(k / n) if n else "", CI: ci_text(k, n),
+               "ceiling": pct(_num(r["ceiling_rate"])), "ceiling n": int(r["ceiling_n"]),
+               f"ceiling {CI}": ci_text(int(r["ceiling_k"]), int(r["ceiling_n"])),
+               "of ceiling": pct(_num(r["of_ceiling"])),
+               f"of ceiling {CI}": ci_text(int(r["of_ceiling_k"]), int(r["of_ceiling_n"])),
+               "J/J_ceiling mean": _num(r.get("cost_ratio_mean"))}
+        tk = t_succ.get(r.get("role") or "", {}).get(r["set"])
+        out.matched += tk is not None and bool(n)
+        row.update(thesis_success_cells(k, n, tk, t_n))
+        rows.append(row)
+    frame = pd.DataFrame(rows)
+    out.has_numbers = bool(len(frame))
+    out.table = Table(
+        "Table 4.4 on random initial conditions (the thesis's protocol): unfiltered states, the achievable ceiling",
+        frame,
+        "States uniform in the sampling box, none filtered; 'changed parameters': a plant per state drawn from "
+        "sampling.perturbation. Ceiling: share of the first 'ceiling n' states from which the success criterion "
+        "can be met at all (a feasible OCP with the final window as bounds); 'of ceiling': share of those "
+        "achievable states the policy settles. J/J_ceiling: cost over successful runs relative to the cheapest "
+        "control that meets the criterion. MPC runs on its first robustness.mpc.random_n states only.")
+    return out
+
+
+def paired_table(inputs: Inputs, paths: Paths) -> Built:
+    """Exact McNemar tests of ``robustness.compare`` on the random sets and pooled map scopes."""
+    out = Built()
+    doc = inputs.json(paths.robustness() / "tables" / "paired.json", "robustness", out.notes)
+    if doc is None:
+        return out
+    scope_titles = {"in_box": "map, inside the training box", "out_of_box": "map, outside the training box"}
+    rows = []
+    for r in _rows(doc):
+        if r["protocol"] == "map" and r["scope"] not in scope_titles:
+            continue
+        scope = scope_titles.get(r["scope"], f"random, {set_title(r['scope'])}")
+        rows.append({"states": scope, "A": r["a"], "B": r["b"], "n": int(r["n"]), "A rate": pct(_num(r["rate_a"])),
+                     "B rate": pct(_num(r["rate_b"])), "A only": int(r["a_only"]), "B only": int(r["b_only"]),
+                     "p (exact McNemar)": f"{_num(r['p_value']):.2g}"})
+    frame = pd.DataFrame(rows)
+    out.has_numbers = bool(len(frame))
+    out.table = Table("Paired comparisons on the same states (exact McNemar test)", frame,
+                      "A only / B only: states where exactly one of the two settles (the discordant pairs); "
+                      "p: two-sided exact binomial test on them.")
+    return out
+
+
+def map_cells_table(inputs: Inputs, paths: Paths, roles: Mapping[str, str]) -> Built:
+    """Per map cell: ceiling and the success of the nominal NN, the robust NN and the LQRs."""
+    out = Built()
+    doc = inputs.json(paths.robustness() / "tables" / "map.json", "robustness", out.notes)
+    if doc is None:
+        return out
+    frame = pd.DataFrame(_rows(doc))
+    if frame.empty:
+        out.notes.append("The map is empty (robustness.map has no cells).")
+        return out
+    by_role = {v: k for k, v in roles.items()}
+    shown = [p for p in (by_role.get("nominal_nn"), by_role.get("robust_nn"), "lqr", "lqr_true")
+             if p in set(frame["policy"])]
+    cells = frame.drop_duplicates("cell").set_index("cell")
+    table = pd.DataFrame({
+        "added mass": cells["mass_frac"], "spring scale": cells["spring_scale"],
+        "friction scale": cells["friction_scale"], "rest offset (rad)": cells["rest_offset"],
+        "training box": cells["in_box"].map({True: "inside", False: "outside"}),
+        "ceiling": [f"{pct(_num(v))} of {int(n)} {ci_text(int(k), int(n))}"
+                    for v, n, k in zip(cells["ceiling_rate"], cells["ceiling_n"], cells["ceiling_k"])]})
+    for p in shown:
+        part = frame[frame["policy"] == p].set_index("cell").reindex(table.index)
+        table[f"{p} success"] = [f"{pct(_num(v))} {ci_text(round(_num(v) * int(n)), int(n))}"
+                                 for v, n in zip(part["success_rate"], part["n"])]
+        table[f"{p} of ceiling"] = [pct(_num(v)) for v in part["of_ceiling"]]
+    out.has_numbers = bool(len(table))
+    out.table = Table("The parameter map: success per cell, and the share of the cell's ceiling",
+                      table.reset_index(drop=True),
+                      "The same initial states in every cell; the ceiling is solved on the first states of each "
+                      "cell ('of n'); 'of ceiling' is the share of those achievable states the policy settles.")
+    return out
+
+
+def ceiling_table(inputs: Inputs, paths: Paths) -> Built:
+    """Verdicts and solve times of the ceiling stage."""
+    out = Built()
+    doc = inputs.json(paths.ceiling() / "metrics.json", "ceiling", out.notes)
+    if doc is None:
+        return out
+    rows = []
+    for protocol in ("random", "map"):
+        d = doc.get(protocol)
+        if isinstance(d, dict):
+            rows.append({"protocol": protocol, "states solved": d.get("n"), "achievable": d.get("achievable"),
+                         "infeasible": d.get("infeasible"), "undecided": d.get("undecided"),
+                         "solve time median (s)": _num(d.get("solve_time_median_s"))})
+    frame = pd.DataFrame(rows)
+    out.has_numbers = bool(len(frame))
+    out.table = Table("The achievable ceiling: verdicts of the window-constrained OCP", frame,
+                      f"Total solve time {_num(doc.get('solve_time_total_s')):.0f} s of CPU. Undecided: no verdict "
+                      "within robustness.ceiling.max_cpu_time; counted as not achievable.")
+    return out

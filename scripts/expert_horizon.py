@@ -1,0 +1,69 @@
+"""How often the OCP expert itself settles, by horizon, against the achievable ceiling.
+
+    python scripts/expert_horizon.py --n 100 --horizons 4 6 8 [--set perturbed]
+
+For the first ``--n`` states of a random-protocol set (``conf/robustness``: unfiltered,
+uniform in the sampling box, each on its own plant) it solves the data's OCP with each
+horizon, keeps the first ``ocp.horizon`` seconds of the optimum (as data generation
+would imitate them), and checks the success criterion on that part's final window.
+The ceiling (the window-constrained OCP, ``rwip.evaluation.ceiling``) is solved on the
+same states. Printed per horizon: the settled fraction with its Wilson interval, the
+agreement with the ceiling's verdicts, and the median solve time. This measures the
+expert the networks imitate, not a network.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from rwip.config import compose
+from rwip.evaluation.ceiling import ceiling_spec, select_states, solve_ceiling_shard
+from rwip.evaluation.protocols import random_groups
+from rwip.evaluation.stats import wilson_interval
+from rwip.evaluation.success import is_success
+from rwip.ocp import OcpProblem, build_solver
+
+
+def main(n: int, horizons: list[float], set_name: str, overrides: list[str]) -> None:
+    cfg = compose(["plant.source=config", f"robustness.random.n={n}", *overrides])
+    nominal = cfg.plant.params.to_params()
+    group = next(g for g in random_groups(cfg.robustness, cfg.sampling, nominal, cfg.plant.mass_holder_height)
+                 if g.name == set_name)
+    spec = ceiling_spec(cfg, [group])
+    _, _, ceiling = solve_ceiling_shard(0, spec.problem, spec.solver, spec.box, spec.criterion,
+                                        select_states([group], n, 0))
+    ach = ceiling["achievable"].to_numpy(bool)
+    lo, hi = wilson_interval(int(ach.sum()), n)
+    print(f"{set_name}, {n} unfiltered random states: ceiling {ach.mean():.1%} [{lo:.1%}, {hi:.1%}], "
+          f"solve time median {ceiling['solve_time'].median():.2f} s")
+    keep = cfg.ocp.n_steps
+    for h in horizons:
+        problem = OcpProblem.from_config(cfg.ocp, horizon=h)
+        solver = build_solver(problem, cfg.ocp)
+        ok, times, conv = [], [], []
+        for x0, p in zip(group.x0, group.params):
+            t0 = time.perf_counter()
+            res = solver.solve(x0, p)
+            times.append(time.perf_counter() - t0)
+            conv.append(res.success)
+            ok.append(bool(is_success(res.x[: keep + 1], cfg.ocp.dt, cfg.evaluate.success)))
+        ok = np.array(ok)
+        lo, hi = wilson_interval(int(ok.sum()), n)
+        agree = float((ok == ach).mean())
+        print(f"horizon {h:g} s (first {cfg.ocp.horizon:g} s kept): settles {ok.mean():.1%} [{lo:.1%}, {hi:.1%}], "
+              f"agrees with the ceiling on {agree:.1%} of states, settles where not achievable: "
+              f"{int((ok & ~ach).sum())}, converged {np.mean(conv):.1%}, solve time median {np.median(times):.2f} s "
+              f"p90 {np.percentile(times, 90):.2f} s")
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=100)
+    ap.add_argument("--horizons", type=float, nargs="+", default=[4.0, 6.0, 8.0])
+    ap.add_argument("--set", default="perturbed", choices=["nominal", "perturbed"])
+    ap.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. sampling.seed=1")
+    a = ap.parse_args()
+    main(a.n, a.horizons, a.set, a.overrides)
