@@ -34,6 +34,7 @@ ocp:
   horizon: 4.0
   dt: 0.01
   rk4_substeps: 1
+  terminal: none
   Q:
   - 50000.0
   - 50000.0

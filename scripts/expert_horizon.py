@@ -1,11 +1,13 @@
 """How often the OCP expert itself settles, by horizon, against the achievable ceiling.
 
-    python scripts/expert_horizon.py --n 100 --horizons 4 6 8 [--set perturbed]
+    python scripts/expert_horizon.py --n 100 --experts 4 4:lqr 6 8 [--set perturbed]
 
 For the first ``--n`` states of a random-protocol set (``conf/robustness``: unfiltered,
-uniform in the sampling box, each on its own plant) it solves the data's OCP with each
-horizon, keeps the first ``ocp.horizon`` seconds of the optimum (as data generation
-would imitate them), and checks the success criterion on that part's final window.
+uniform in the sampling box, each on its own plant) it solves the data's OCP for each
+expert — ``H`` (horizon H s, the thesis's cost) or ``H:lqr`` (horizon H s, the final
+state weighted by the plant's own Riccati cost-to-go, ``ocp.terminal=lqr``) — keeps the
+first ``ocp.horizon`` seconds of the optimum (what data generation would imitate), and
+checks the success criterion on that part's final window.
 The ceiling (the window-constrained OCP, ``rwip.evaluation.ceiling``) is solved on the
 same states. Printed per horizon: the settled fraction with its Wilson interval, the
 agreement with the ceiling's verdicts, and the median solve time. This measures the
@@ -27,8 +29,8 @@ from rwip.evaluation.success import is_success
 from rwip.ocp import OcpProblem, build_solver
 
 
-def main(n: int, horizons: list[float], set_name: str, overrides: list[str]) -> None:
-    cfg = compose(["plant.source=config", f"robustness.random.n={n}", *overrides])
+def main(n: int, experts: list[str], set_name: str, overrides: list[str]) -> None:
+    cfg = compose(["plant.source=config", f"robustness.random.n={n}", f"robustness.ceiling.random_n={n}", *overrides])
     nominal = cfg.plant.params.to_params()
     group = next(g for g in random_groups(cfg.robustness, cfg.sampling, nominal, cfg.plant.mass_holder_height)
                  if g.name == set_name)
@@ -40,8 +42,10 @@ def main(n: int, horizons: list[float], set_name: str, overrides: list[str]) -> 
     print(f"{set_name}, {n} unfiltered random states: ceiling {ach.mean():.1%} [{lo:.1%}, {hi:.1%}], "
           f"solve time median {ceiling['solve_time'].median():.2f} s")
     keep = cfg.ocp.n_steps
-    for h in horizons:
-        problem = OcpProblem.from_config(cfg.ocp, horizon=h)
+    for expert in experts:
+        h_text, _, terminal = expert.partition(":")
+        h = float(h_text)
+        problem = OcpProblem.from_config(cfg.ocp, horizon=h, terminal=terminal or "none")
         solver = build_solver(problem, cfg.ocp)
         ok, times, conv = [], [], []
         for x0, p in zip(group.x0, group.params):
@@ -53,7 +57,7 @@ def main(n: int, horizons: list[float], set_name: str, overrides: list[str]) -> 
         ok = np.array(ok)
         lo, hi = wilson_interval(int(ok.sum()), n)
         agree = float((ok == ach).mean())
-        print(f"horizon {h:g} s (first {cfg.ocp.horizon:g} s kept): settles {ok.mean():.1%} [{lo:.1%}, {hi:.1%}], "
+        print(f"horizon {h:g} s, terminal {problem.terminal} (first {cfg.ocp.horizon:g} s kept): settles {ok.mean():.1%} [{lo:.1%}, {hi:.1%}], "
               f"agrees with the ceiling on {agree:.1%} of states, settles where not achievable: "
               f"{int((ok & ~ach).sum())}, converged {np.mean(conv):.1%}, solve time median {np.median(times):.2f} s "
               f"p90 {np.percentile(times, 90):.2f} s")
@@ -62,8 +66,9 @@ def main(n: int, horizons: list[float], set_name: str, overrides: list[str]) -> 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=100)
-    ap.add_argument("--horizons", type=float, nargs="+", default=[4.0, 6.0, 8.0])
+    ap.add_argument("--experts", nargs="+", default=["4", "4:lqr", "6", "8"],
+                    help="H (horizon in s) or H:lqr (with the Riccati terminal weight)")
     ap.add_argument("--set", default="perturbed", choices=["nominal", "perturbed"])
     ap.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. sampling.seed=1")
     a = ap.parse_args()
-    main(a.n, a.horizons, a.set, a.overrides)
+    main(a.n, a.experts, a.set, a.overrides)

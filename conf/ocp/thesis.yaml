@@ -2,6 +2,7 @@
 horizon: 4.0        # s
 dt: 0.01            # s, RK4 interval
 rk4_substeps: 1
+terminal: none      # none: the thesis's cost | lqr: x_N weighted by the plant's own Riccati P (docs/ocp.md)
 Q: [5.0e4, 5.0e4, 500.0, 100.0, 1.0e-2, 1.0e-2]
 R: [1.0e-5, 1.0e-5]
 u_max: 3.0          # A

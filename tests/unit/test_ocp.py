@@ -43,7 +43,7 @@ def test_problem_from_config_is_the_thesis_ocp():
     p = OcpProblem.from_config(cfg.ocp)
     assert p.n_steps == 400 and p.dt == 0.01
     assert p.Q == (5e4, 5e4, 500.0, 100.0, 1e-2, 1e-2) and p.R == (1e-5, 1e-5)
-    assert (p.u_max, p.phidot_max) == (3.0, 300.0)
+    assert (p.u_max, p.phidot_max) == (3.0, 300.0) and p.terminal == "none"
     assert OcpProblem.from_config(cfg.ocp, horizon=1.0).n_steps == 100
 
 
@@ -184,3 +184,60 @@ def test_problem_and_builder_errors_name_the_key():
         build_solver(OcpProblem(horizon=0.1), None, solver="fatropp")
     with pytest.raises(ConfigError, match="ocp.guess"):
         build_solver(OcpProblem(horizon=0.1), None, guess="random")
+
+
+# ------------------------------------------------------- ocp.terminal = lqr
+def test_terminal_weight_is_the_discrete_riccati_cost_to_go(problem, nominal):
+    from scipy.signal import cont2discrete
+
+    solver = build_solver(OcpProblem(horizon=1.0, terminal="lqr"))
+    pvec = nominal.perturbed(0.2, 0.85, 1.1, 0.31).to_vector()
+    p = solver.terminal_weight(pvec)
+    a, b = Plant().linearize(params=pvec)
+    ad, bd, *_ = cont2discrete((a, b, np.eye(6), np.zeros((6, 2))), problem.dt, method="zoh")
+    q, r = problem.dt * np.diag(problem.Q), problem.dt * np.diag(problem.R)
+    # P = Q + A'PA - A'PB (R + B'PB)^-1 B'PA, symmetric positive definite.
+    rhs = q + ad.T @ p @ ad - ad.T @ p @ bd @ np.linalg.solve(r + bd.T @ p @ bd, bd.T @ p @ ad)
+    np.testing.assert_allclose(p, rhs, rtol=1e-8, atol=1e-8 * np.abs(p).max())
+    assert np.linalg.eigvalsh(p).min() > 0
+
+
+def test_terminal_lqr_optimum_agrees_across_solvers_and_keeps_the_thesis_key(nominal):
+    pr = OcpProblem(horizon=1.0, terminal="lqr")
+    assert OcpProblem(horizon=1.0).key() == (1.0, 0.01, pr.Q, pr.R, 3.0, 300.0, 1)  # thesis shards stay valid
+    assert pr.key() != OcpProblem(horizon=1.0).key()
+    plant = nominal.perturbed(0.2, 0.85, 1.0, 0.31)
+    solvers = [build_solver(pr), build_solver(pr, solver="ipopt_exact"), build_solver(pr, solver="opti_naive",
+                                                                                      guess="lqr")]
+    pt = solvers[0].terminal_weight(plant.to_vector())
+    q = np.asarray(pr.Q)
+    for x0 in X0S * 0.5:
+        res = [s.solve(x0, plant) for s in solvers]
+        assert all(r.success for r in res), [r.status for r in res]
+        # The objective minimised: the thesis cost with x_N's dt·Q term replaced by x_N'P x_N.
+        obj = [r.cost - pr.dt * r.x[-1] ** 2 @ q + r.x[-1] @ pt @ r.x[-1] for r in res]
+        np.testing.assert_allclose(obj[1:], obj[0], rtol=1e-6)
+        for r in res:
+            assert r.constraint_violation <= 1e-6
+            assert np.abs(r.u).max() <= 3.0 + 1e-9 and np.abs(r.x[1:, 4:]).max() <= 300.0 + 1e-9
+
+
+def test_terminal_lqr_expert_settles_where_the_thesis_ocp_drifts_off(nominal):
+    from types import SimpleNamespace
+
+    from rwip.evaluation.success import is_success
+
+    # An open-loop-stable, soft plant (springs -20 %) and 12 states of the sampling box:
+    # without a terminal weight the 4 s optimum lets the state drift in its last second.
+    crit = SimpleNamespace(window=0.5, theta_max=0.035, thetadot_max=0.1, blowup=100.0)
+    plant = nominal.perturbed(0.0, 0.8, 1.0, 0.31)
+    hi = np.array([np.pi / 4] * 2 + [5.0] * 2 + [300.0] * 2)
+    x0s = np.random.default_rng(2026).uniform(-hi, hi, (12, 6))
+    settled = {}
+    for terminal in ("none", "lqr"):
+        s = build_solver(OcpProblem(terminal=terminal))
+        settled[terminal] = np.array([bool(is_success(s.solve(x, plant).x, 0.01, crit)) for x in x0s])
+    # Measured when written: 6 of 12 without, 11 of 12 with the Riccati terminal weight.
+    assert settled["none"].sum() <= 8
+    assert settled["lqr"].sum() >= 11
+    assert not (settled["none"] & ~settled["lqr"]).any()

@@ -90,6 +90,8 @@ class OcpSection(_Section):
     compile: bool = True
     guess: Literal["lqr", "zero"] = "lqr"
     fallback: Literal["exact", "none"] = "exact"  # ipopt_gn: retry failed solves with the exact Hessian
+    terminal: Literal["none", "lqr"] = Field(description="none: the thesis's cost; lqr: the final state weighted "
+                                                         "by the plant's own Riccati cost-to-go")
 
     @model_validator(mode="after")
     def _grid(self) -> "OcpSection":

@@ -7,6 +7,9 @@ Discrete problem on the grid ``t_k = k·dt``, ``k = 0..N`` (``N = horizon / dt``
           x_{k+1} = F(x_k, u_k, p)                  (RK4 of the plant, ``substeps`` per dt)
           |u_k| ≤ u_max,  |φ̇_{n,k}| ≤ φ̇_max        (k ≥ 1 for the states)
 
+With ``terminal="lqr"`` the last term ``dt·x_N'Qx_N`` becomes ``x_N'P x_N``, P the
+plant's own discrete Riccati solution (a third solver parameter).
+
 ``J`` is :func:`rwip.ocp.cost.trajectory_cost` (the same function scores every
 policy), ``F`` is :meth:`rwip.plant.Plant.casadi_rk4` and ``p`` the plant parameter
 vector (a second solver parameter), so one solver serves every plant.
@@ -34,6 +37,10 @@ def _validated_grid(horizon: float, dt: float) -> int:
     if n < 1 or abs(n * dt - horizon) > 1e-9 * max(1.0, horizon):
         raise ConfigError(f"config error: ocp.horizon: ({horizon}) must be a multiple of ocp.dt ({dt})")
     return n
+
+
+#: Terminal weights of :class:`OcpProblem` (``ocp.terminal``).
+TERMINALS: tuple[str, ...] = ("none", "lqr")
 
 
 @dataclass(frozen=True)
@@ -93,6 +100,14 @@ class OcpProblem:
         Wheel speed bound |φ̇_n| ≤ phidot_max, rad/s.
     substeps : int
         RK4 steps per control interval.
+    terminal : {"none", "lqr"}
+        ``none`` (the thesis): the final state is weighted by ``dt·Q`` like every other.
+        ``lqr``: the final state is weighted by ``P``, the discrete Riccati solution of
+        *each plant's own* linearisation with the stage weights ``dt·Q``, ``dt·R``
+        (the infinite-horizon cost-to-go), so the finite-horizon optimum stays a
+        stabilising feedback up to its last step instead of letting the state drift.
+        The reported cost (:func:`rwip.ocp.cost.trajectory_cost`) is the thesis's in
+        both cases.
 
     Attributes
     ----------
@@ -107,6 +122,7 @@ class OcpProblem:
     u_max: float = 3.0
     phidot_max: float = 300.0
     substeps: int = 1
+    terminal: str = "none"
     n_steps: int = field(init=False)
 
     def __post_init__(self) -> None:
@@ -121,6 +137,8 @@ class OcpProblem:
             raise ConfigError(f"config error: ocp.u_max: must be > 0 (got {self.u_max!r})")
         if not self.phidot_max > 0:
             raise ConfigError(f"config error: ocp.phidot_max: must be > 0 (got {self.phidot_max!r})")
+        if self.terminal not in TERMINALS:
+            raise ConfigError(f"config error: ocp.terminal: must be one of {', '.join(TERMINALS)} (got {self.terminal!r})")
         if not (isinstance(self.substeps, (int, np.integer)) and self.substeps >= 1):
             raise ConfigError(f"config error: ocp.rk4_substeps: must be an integer >= 1 (got {self.substeps!r})")
 
@@ -132,7 +150,7 @@ class OcpProblem:
         """
         kwargs = dict(
             horizon=ocp.horizon, dt=ocp.dt, Q=tuple(ocp.Q), R=tuple(ocp.R),
-            u_max=ocp.u_max, phidot_max=ocp.phidot_max, substeps=ocp.rk4_substeps,
+            u_max=ocp.u_max, phidot_max=ocp.phidot_max, substeps=ocp.rk4_substeps, terminal=ocp.terminal,
         )
         kwargs.update(overrides)
         return cls(**kwargs)
@@ -204,4 +222,6 @@ class OcpProblem:
 
     def key(self) -> tuple:
         """Hashable identity of the problem (what a compiled solver depends on)."""
-        return (round(self.horizon, 12), round(self.dt, 12), self.Q, self.R, self.u_max, self.phidot_max, self.substeps)
+        key = (round(self.horizon, 12), round(self.dt, 12), self.Q, self.R, self.u_max, self.phidot_max, self.substeps)
+        # The thesis problem keeps its earlier key: existing shard manifests stay valid.
+        return key if self.terminal == "none" else (*key, ("terminal", self.terminal))

@@ -45,6 +45,7 @@ from rwip.ocp.cost import trajectory_cost
 from rwip.ocp.guess import lqr_rollout_guess
 from rwip.ocp.problem import OcpProblem, WindowBox
 from rwip.plant import N_PARAMS, Plant, PlantParams
+from rwip.policies.base import lqr_gain
 
 log = logging.getLogger(__name__)
 
@@ -125,6 +126,7 @@ class OcpSolver:
         self.problem = problem
         self.guess_kind = guess
         self._plant = Plant()
+        self._terminal_cache: dict[bytes, np.ndarray] = {}
 
     # ------------------------------------------------------------------ public
     def initial_guess(self, x0: np.ndarray, params: PlantParams | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -201,6 +203,27 @@ class OcpSolver:
         """The solver that retries failed solves (none by default)."""
         return None
 
+    def terminal_weight(self, pvec: np.ndarray) -> np.ndarray:
+        """P (6, 6) of ``ocp.terminal=lqr``: the discrete Riccati solution of the plant's own
+        linearisation at the upright with the stage weights ``dt·Q``, ``dt·R`` (one design
+        per distinct plant, cached)."""
+        key = np.asarray(pvec, float).tobytes()
+        p = self._terminal_cache.get(key)
+        if p is None:
+            pr = self.problem
+            a, b = self._plant.linearize(params=np.asarray(pvec, float))
+            _, p = lqr_gain(a, b, pr.dt * np.diag(pr.q_diag), pr.dt * np.diag(pr.r_diag), pr.dt)
+            if len(self._terminal_cache) > 4096:
+                self._terminal_cache.clear()
+            self._terminal_cache[key] = p = 0.5 * (p + p.T)
+        return p
+
+    def parameter(self, x0: np.ndarray, pvec: np.ndarray) -> np.ndarray:
+        """The NLP parameter for one solve: ``[x0, plant vector, vec(P) if ocp.terminal=lqr]``."""
+        if self.problem.terminal == "lqr":
+            return np.concatenate([x0, pvec, self.terminal_weight(pvec).ravel(order="F")])
+        return np.concatenate([x0, pvec])
+
     def warm(self) -> None:
         """Build everything a solve may need (e.g. a fallback's compiled library) now."""
         self._fallback_solver()
@@ -241,18 +264,19 @@ class _Nlp:
     p: ca.MX            # (6 + N_PARAMS,) parameters
     f: ca.MX            # objective (unscaled, = trajectory_cost)
     g: ca.MX            # (6N,) shooting gaps
-    h_diag: np.ndarray  # (8N,) diagonal of the objective Hessian
+    h_diag: np.ndarray  # (8N,) diagonal of the objective Hessian (x_N's 0 with a terminal P)
+    terminal: bool = False  # the objective has the parametric terminal block x_N'P x_N
 
 
 def _build_nlp(problem: OcpProblem) -> _Nlp:
     n = problem.n_steps
     F = _stage_functions(problem)
     W = ca.MX.sym("w", NU + NX, n)
-    P = ca.MX.sym("p", NX + N_PARAMS)
+    P = ca.MX.sym("p", n_parameters(problem))
     U = W[:NU, :]
     X = W[NU:, :]
     x0 = P[:NX]
-    prm = P[NX:]
+    prm = P[NX:NX + N_PARAMS]
     Xprev = ca.horzcat(x0, X[:, : n - 1])
     # A serial map keeps the generated C one loop over N instead of N copies of RK4.
     Fmap = F.map(n, "serial")
@@ -262,7 +286,32 @@ def _build_nlp(problem: OcpProblem) -> _Nlp:
     dt = problem.dt
     f = dt * (ca.dot(x0 * x0, q) + ca.sum2(ca.mtimes((X * X).T, q).T) + ca.sum2(ca.mtimes((U * U).T, r).T))
     h_diag = 2.0 * dt * np.tile(np.concatenate([problem.R, problem.Q]), n)
-    return _Nlp(w=ca.vec(W), p=P, f=f, g=ca.vec(gaps), h_diag=h_diag)
+    if problem.terminal == "lqr":
+        xn = X[:, n - 1]
+        f = f - dt * ca.dot(xn * xn, q) + ca.bilin(_terminal_matrix(P), xn, xn)
+        h_diag[-NX:] = 0.0  # x_N's curvature is the terminal block, added by the Hessians
+    return _Nlp(w=ca.vec(W), p=P, f=f, g=ca.vec(gaps), h_diag=h_diag, terminal=problem.terminal == "lqr")
+
+
+def n_parameters(problem: OcpProblem) -> int:
+    """Length of the NLP parameter: x0 (6), the plant vector, and the terminal P (36) for ``lqr``."""
+    return NX + N_PARAMS + (NX * NX if problem.terminal == "lqr" else 0)
+
+
+def _terminal_matrix(p: ca.MX) -> ca.MX:
+    """The terminal weight P (6, 6) from the NLP parameter (column-major, last 36 entries)."""
+    return ca.reshape(p[NX + N_PARAMS:NX + N_PARAMS + NX * NX], NX, NX)
+
+
+def _terminal_block(nlp: "_Nlp", lam_f: ca.MX) -> ca.MX | None:
+    """``lam_f · 2P`` placed on x_N's 6×6 block of the (8N, 8N) Hessian (None without one)."""
+    if not nlp.terminal:
+        return None
+    m = nlp.w.shape[0]
+    pt = _terminal_matrix(nlp.p)
+    block = ca.MX(m, m)
+    block[m - NX:, m - NX:] = lam_f * (pt + pt.T)
+    return block
 
 
 def _bounds(problem: OcpProblem, box: WindowBox | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -309,7 +358,7 @@ def _structured_jacobian(problem: OcpProblem, nlp: _Nlp) -> ca.Function:
     stage = ca.Function("rwip_ocp_FJ", [x, u, p], [xn, jx, ju])
     W = ca.reshape(nlp.w, NU + NX, n)
     U, X = W[:NU, :], W[NU:, :]
-    x0, prm = nlp.p[:NX], nlp.p[NX:]
+    x0, prm = nlp.p[:NX], nlp.p[NX:NX + N_PARAMS]
     Xprev = ca.horzcat(x0, X[:, : n - 1])
     Fn, Jx, Ju = stage.map(n, "serial")(Xprev, U, ca.repmat(prm, 1, n))  # (6, N), (6, 6N), (6, 2N)
     g = ca.vec(Fn - X)
@@ -369,7 +418,7 @@ def _structured_exact_hessian(problem: OcpProblem, nlp: _Nlp) -> ca.Function:
     Xprev = ca.horzcat(nlp.p[:NX], X[:, : n - 1])
     lam_f = ca.MX.sym("lam_f")
     lam_g = ca.MX.sym("lam_g", nlp.g.shape[0])
-    Hs = stage.map(n, "serial")(Xprev, U, ca.repmat(nlp.p[NX:], 1, n), ca.reshape(lam_g, 6, n))  # (8, 8N)
+    Hs = stage.map(n, "serial")(Xprev, U, ca.repmat(nlp.p[NX:NX + N_PARAMS], 1, n), ca.reshape(lam_g, 6, n))  # (8, 8N)
     src = ca.vertcat(ca.vec(Hs), ca.MX(ca.DM(0.0)))
     zero = 64 * n
     obj = ca.vertcat(lam_f * ca.DM(nlp.h_diag), ca.MX(ca.DM(0.0)))
@@ -399,6 +448,9 @@ def _structured_exact_hessian(problem: OcpProblem, nlp: _Nlp) -> ca.Function:
     i_obj = [i_obj[i] for i in order]
     sp = ca.Sparsity.triplet(8 * n, 8 * n, rows, cols)
     h = ca.MX(sp, src[i_src] + obj[i_obj])
+    term = _terminal_block(nlp, lam_f)
+    if term is not None:
+        h = h + ca.triu(term)
     return ca.Function("nlp_hess_l", [nlp.w, nlp.p, lam_f, lam_g], [h],
                        ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
 
@@ -408,6 +460,9 @@ def _gn_hessian(nlp: _Nlp) -> ca.Function:
     lam_f = ca.MX.sym("lam_f")
     lam_g = ca.MX.sym("lam_g", nlp.g.shape[0])
     h = lam_f * ca.diag(ca.DM(nlp.h_diag))
+    term = _terminal_block(nlp, lam_f)
+    if term is not None:
+        h = h + term
     return ca.Function("nlp_hess_l", [nlp.w, nlp.p, lam_f, lam_g], [ca.triu(h)],
                        ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
 
@@ -574,7 +629,7 @@ class IpoptSolver(OcpSolver):
         w0 = _pack(gx, gu)
         # Start strictly inside the bounds (IPOPT would push it anyway, less gently).
         w0 = np.clip(w0, lbw, ubw)
-        sol = self._solver(x0=w0, p=np.concatenate([x0, pvec]), lbx=lbw, ubx=ubw, lbg=0.0, ubg=0.0)
+        sol = self._solver(x0=w0, p=self.parameter(x0, pvec), lbx=lbw, ubx=ubw, lbg=0.0, ubg=0.0)
         st = self._solver.stats()
         x, u = _unpack(np.asarray(sol["x"]).ravel(), x0, self._n)
         return x, u, str(st.get("return_status", "unknown")), bool(st.get("success", False)), int(st.get("iter_count", 0))
@@ -599,14 +654,17 @@ class OptiNaiveSolver(OcpSolver):
         opti = ca.Opti()
         X = opti.variable(NX, n + 1)
         U = opti.variable(NU, n)
-        P = opti.parameter(NX + N_PARAMS)
+        P = opti.parameter(n_parameters(problem))
         opti.subject_to(X[:, 0] == P[:NX])
         for k in range(n):
-            opti.subject_to(X[:, k + 1] == F(X[:, k], U[:, k], P[NX:]))
+            opti.subject_to(X[:, k + 1] == F(X[:, k], U[:, k], P[NX:NX + N_PARAMS]))
         opti.subject_to(opti.bounded(-problem.u_max, ca.vec(U), problem.u_max))
         opti.subject_to(opti.bounded(-problem.phidot_max, ca.vec(X[4:6, 1:]), problem.phidot_max))
         q, r = ca.DM(problem.Q), ca.DM(problem.R)
         J = problem.dt * (ca.sum2(ca.mtimes(q.T, X * X)) + ca.sum2(ca.mtimes(r.T, U * U)))
+        if problem.terminal == "lqr":
+            xn = X[:, n]
+            J = J - problem.dt * ca.dot(q, xn * xn) + ca.bilin(_terminal_matrix(P), xn, xn)
         opti.minimize(J)
         opti.solver("ipopt", {"print_time": False},
                     {"print_level": 0, "sb": "yes", "tol": tol, "max_iter": max_iter, "max_cpu_time": max_cpu_time})
@@ -614,7 +672,7 @@ class OptiNaiveSolver(OcpSolver):
 
     def _solve(self, x0, pvec, gx, gu, box):
         opti = self._opti
-        opti.set_value(self._P, np.concatenate([x0, pvec]))
+        opti.set_value(self._P, self.parameter(x0, pvec))
         opti.set_initial(self._X, gx.T)
         opti.set_initial(self._U, gu.T)
         try:
