@@ -114,6 +114,30 @@ def test_killed_run_resumes_to_identical_data_and_dask_matches_in_process(cfg, t
     assert ShardStore(tmp_path / "ref").prepare(changed.manifest()) == 0
 
 
+@pytest.mark.parametrize("damage", ["truncate_steps", "empty_meta", "foreign_meta"])
+def test_a_damaged_finished_shard_is_refused_with_a_recovery_line_and_solved_again(cfg, tmp_path, damage):
+    spec = _spec(cfg)
+    store = ShardStore(tmp_path / "set")
+    generate_set(spec, store, client=None, progress=False)
+    ref_steps, ref_meta = _frames(store.folder)
+    if damage == "truncate_steps":
+        data = store.steps_path(1).read_bytes()
+        store.steps_path(1).write_bytes(data[: len(data) // 2])
+    elif damage == "empty_meta":
+        store.meta_path(1).write_bytes(b"")
+    else:  # another shard's metadata under this shard's name
+        store.meta_path(1).write_bytes(store.meta_path(0).read_bytes())
+    # Readers refuse it, naming the shard and how to recover.
+    with pytest.raises(DataError, match=r"shard 1 is .*rerun the stage"):
+        store.read_meta(expect_n=6)
+    # The generator repairs it: only that shard is solved again, to the same data.
+    rep = generate_set(spec, store, client=None, progress=False)
+    assert rep.shards_resumed == 2 and rep.solved_now == 2
+    steps, meta = _frames(store.folder)
+    pd.testing.assert_frame_equal(steps, ref_steps)
+    pd.testing.assert_frame_equal(meta, ref_meta)
+
+
 def test_generate_and_filter_stages_end_to_end(tmp_path):
     # Small initial states, so that most settle within the shortened 1 s horizon.
     raw = compose_dict(SMALL + ["key=nominal", "filter.test_size=1", "parallel.n_workers=1",

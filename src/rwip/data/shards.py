@@ -15,6 +15,11 @@ redone), and a restarted run solves the missing shards only.
 
 If the manifest differs (a changed configuration), the old shards are stale: they are
 deleted before anything is solved, so a folder never mixes two configurations.
+
+A finished shard is checked before it is trusted (:meth:`ShardStore.repair`): both
+files readable Parquet, the metadata holding exactly the shard's ids, the steps the
+same trajectories with the same number of rows each. A shard that fails (a truncated
+or zero-byte file, a disk error) is removed with a warning and solved again.
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ from typing import Any, Mapping
 
 import numpy as np
 import pandas as pd
+import pyarrow.parquet as pq
 
 from rwip.data.trajectories import DataError, read_parquet, write_parquet
 
@@ -112,6 +118,48 @@ class ShardStore:
                 done.add(i)
         return done
 
+    def problem(self, index: int, ids: range | None = None) -> str | None:
+        """Why finished shard ``index`` cannot be used, or ``None`` if it can.
+
+        Parameters
+        ----------
+        index : int
+        ids : range, optional
+            The trajectory ids the shard must hold (:func:`shard_ranges`).
+        """
+        try:
+            meta_ids = pq.read_table(self.meta_path(index), columns=["traj_id"]).column(0).to_numpy()
+            steps_ids = pq.read_table(self.steps_path(index), columns=["traj_id"]).column(0).to_numpy()
+        except Exception as exc:  # noqa: BLE001 - pyarrow raises several types for a damaged file
+            return f"unreadable ({type(exc).__name__}: {str(exc).splitlines()[0][:120]})"
+        held = np.sort(meta_ids)
+        if ids is not None and not np.array_equal(held, np.asarray(ids)):
+            return f"holds trajectories {held[:3].tolist()}… instead of {ids.start}..{ids.stop - 1}"
+        unique, counts = np.unique(steps_ids, return_counts=True)
+        if len(held) == 0 or not np.array_equal(unique, held):
+            return "its steps and metadata hold different trajectories"
+        if counts.min() != counts.max():
+            return "its trajectories have different numbers of steps"
+        return None
+
+    def repair(self, ranges: list[range]) -> dict[int, str]:
+        """Check every finished shard; remove the unusable ones so that they are solved again.
+
+        Returns
+        -------
+        dict
+            ``{shard index: reason}`` of the shards removed.
+        """
+        removed = {}
+        for i in sorted(self.finished()):
+            why = self.problem(i, ranges[i] if i < len(ranges) else None)
+            if why is not None:
+                log.warning("%s: shard %d is %s; removed, it is solved again", self.folder, i, why)
+                self.meta_path(i).unlink(missing_ok=True)
+                self.steps_path(i).unlink(missing_ok=True)
+                removed[i] = why
+        return removed
+
     def write(self, index: int, steps: pd.DataFrame, meta: pd.DataFrame) -> None:
         """Write shard ``index``: steps first, metadata last (each atomic)."""
         write_parquet(steps, self.steps_path(index))
@@ -135,6 +183,11 @@ class ShardStore:
         files = sorted(self.meta_path(i) for i in self.finished())
         if not files:
             raise DataError(f"{self.meta_dir}: no finished shards (run the generate stage first)")
+        for i in sorted(self.finished()):
+            why = self.problem(i)
+            if why is not None:
+                raise DataError(f"{self.folder}: shard {i} is {why}; rerun the stage that wrote it "
+                                "(e.g. dvc repro generate@<set>): it checks its shards and solves a damaged one again")
         meta = pd.concat([read_parquet(f, required=("traj_id",)) for f in files], ignore_index=True)
         meta = meta.sort_values("traj_id", kind="stable").reset_index(drop=True)
         ids = meta["traj_id"].to_numpy()

@@ -218,6 +218,7 @@ def solve_ceiling(spec: CeilingSpec, store: ShardStore, client: Any | None = Non
     if n == 0:
         return pd.DataFrame(), {"shards": 0, "shards_resumed": 0, "solved_this_run": 0, "solve_wall_s": 0.0}
     ranges = shard_ranges(n, spec.shard_size)
+    store.repair(ranges)
     done = store.finished()
     todo = [i for i in range(len(ranges)) if i not in done]
     log.info("ceiling: %d states in %d shards, %d shards done", n, len(ranges), len(done))

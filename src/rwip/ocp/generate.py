@@ -201,6 +201,7 @@ def generate_set(
 
     ranges = shard_ranges(spec.n, spec.shard_size)
     store.prepare(spec.manifest())
+    store.repair(ranges)
     done = store.finished()
     todo = [i for i in range(len(ranges)) if i not in done]
     n_done = sum(len(ranges[i]) for i in done)
