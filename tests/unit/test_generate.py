@@ -165,6 +165,35 @@ def test_generate_and_filter_stages_end_to_end(tmp_path):
     assert read_parquet(out / TRAIN_STEPS).groupby("traj_id").size().eq(101).all()
     assert test_meta["success"].all()
 
+    # Filtering with another configuration than the shards were solved for is refused.
+    other = {**raw, "sampling": {**raw["sampling"], "seed": raw["sampling"]["seed"] + 1}}
+    with pytest.raises(DataError, match=r"another configuration \(differs in: sampling\).*generate@nominal"):
+        execute("filter", filter_stage.run, other, paths)
+
+
+def test_a_second_writer_stops_at_once_naming_the_first_and_touches_nothing(cfg, tmp_path):
+    import json
+    import os
+    import socket
+
+    spec = _spec(cfg)
+    store = ShardStore(tmp_path / "set")
+    generate_set(spec, store, client=None, progress=False, max_shards=1)
+    before = sorted(p.name for p in store.meta_dir.iterdir())
+    # A live writer (this test's parent process) holds the set, with another configuration.
+    lock = store.folder / ".writer.lock"
+    lock.write_text(json.dumps({"host": socket.gethostname(), "pid": os.getppid(), "since": "t0",
+                                "fingerprint": "other"}))
+    changed = GenerateSpec(**{**spec.__dict__, "n": 4})
+    with pytest.raises(DataError, match=rf"another writer is at work \(process {os.getppid()} .*other"):
+        generate_set(changed, store, client=None, progress=False)
+    assert sorted(p.name for p in store.meta_dir.iterdir()) == before  # nothing deleted or written
+    # A lock left by a process that is gone is taken over; the lock is released at the end.
+    lock.write_text(json.dumps({"host": socket.gethostname(), "pid": 2 ** 22 + 12345, "since": "t0",
+                                "fingerprint": "dead"}))
+    rep = generate_set(spec, store, client=None, progress=False)
+    assert rep.shards_resumed == 1 and rep.metrics()["complete"] and not lock.exists()
+
 
 def test_stage_rejects_an_unknown_set(tmp_path):
     raw = compose_dict(SMALL + ["key=bogus"])

@@ -16,6 +16,12 @@ redone), and a restarted run solves the missing shards only.
 If the manifest differs (a changed configuration), the old shards are stale: they are
 deleted before anything is solved, so a folder never mixes two configurations.
 
+One writer at a time: a writer holds ``<folder>/.writer.lock`` (its host, process id,
+start time and configuration) from before it touches the manifest until it stops, so
+a second ``generate`` of the same set — another configuration, a Hydra multirun, a
+command typed twice — stops at once naming the first instead of mixing shards. A lock
+left by a process that no longer runs on this host is taken over with a warning.
+
 A finished shard is checked before it is trusted (:meth:`ShardStore.repair`): both
 files readable Parquet, the metadata holding exactly the shard's ids, the steps the
 same trajectories with the same number of rows each. A shard that fails (a truncated
@@ -24,12 +30,16 @@ or zero-byte file, a disk error) is removed with a warning and solved again.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
+import os
 import shutil
+import socket
+import time
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Iterator, Mapping
 
 import numpy as np
 import pandas as pd
@@ -40,6 +50,17 @@ from rwip.data.trajectories import DataError, read_parquet, write_parquet
 log = logging.getLogger(__name__)
 
 MANIFEST = "manifest.json"
+LOCK = ".writer.lock"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process: it exists
+        return True
+    return True
 
 
 def shard_ranges(n: int, shard_size: int) -> list[range]:
@@ -68,6 +89,63 @@ class ShardStore:
 
     def meta_path(self, index: int) -> Path:
         return self.meta_dir / f"shard-{index:05d}.parquet"
+
+    # -------------------------------------------------------------------- lock
+    @contextlib.contextmanager
+    def writer(self, manifest: Mapping[str, Any]) -> Iterator[None]:
+        """Hold the folder's writer lock while the block runs.
+
+        Raises
+        ------
+        DataError
+            Another live process holds it; the message names it and the lock file.
+        """
+        self.folder.mkdir(parents=True, exist_ok=True)
+        path = self.folder / LOCK
+        me = {"host": socket.gethostname(), "pid": os.getpid(), "since": time.strftime("%Y-%m-%d %H:%M:%S"),
+              "fingerprint": self.fingerprint(manifest)}
+        while True:
+            try:
+                fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            except FileExistsError:
+                try:
+                    owner = json.loads(path.read_text())
+                except (OSError, ValueError):
+                    owner = {}
+                if owner.get("host") == me["host"] and isinstance(owner.get("pid"), int) and not _alive(owner["pid"]):
+                    log.warning("%s: taking over the lock of process %s, which no longer runs", self.folder,
+                                owner["pid"])
+                    path.unlink(missing_ok=True)
+                    continue
+                raise DataError(
+                    f"{self.folder}: another writer is at work (process {owner.get('pid', '?')} on "
+                    f"{owner.get('host', '?')} since {owner.get('since', '?')}, configuration "
+                    f"{owner.get('fingerprint', '?')}); wait for it or stop it, and delete {path} only if it is "
+                    "gone") from None
+            with os.fdopen(fd, "w") as f:
+                f.write(json.dumps(me) + "\n")
+            break
+        try:
+            yield
+        finally:
+            try:
+                if json.loads(path.read_text()).get("pid") == me["pid"]:
+                    path.unlink()
+            except (OSError, ValueError):
+                pass
+
+    def check_manifest(self, manifest: Mapping[str, Any], what: str) -> None:
+        """Raise :class:`DataError` unless the folder was written for ``manifest``.
+
+        ``what`` names the stage that writes the folder, for the recovery line.
+        """
+        stored = self.manifest()
+        if stored.get("fingerprint") != self.fingerprint(manifest):
+            differ = sorted(k for k in set(stored) | set(manifest) if k != "fingerprint"
+                            and json.dumps(stored.get(k), sort_keys=True, default=str)
+                            != json.dumps(manifest.get(k), sort_keys=True, default=str))
+            raise DataError(f"{self.folder}: written for another configuration (differs in: "
+                            f"{', '.join(differ) or 'fingerprint'}); rerun {what} with this configuration")
 
     # ---------------------------------------------------------------- manifest
     @staticmethod

@@ -213,6 +213,13 @@ def solve_ceiling(spec: CeilingSpec, store: ShardStore, client: Any | None = Non
     run : dict
         ``shards``, ``shards_resumed``, ``solved_this_run``, ``solve_wall_s``.
     """
+    with store.writer(spec.manifest()):
+        return _solve_locked(spec, store, client, on_shard, max_shards)
+
+
+def _solve_locked(spec: CeilingSpec, store: ShardStore, client: Any | None,
+                  on_shard: Callable[[int, pd.DataFrame], None] | None,
+                  max_shards: int | None) -> tuple[pd.DataFrame, dict[str, Any]]:
     n = len(spec.states)
     store.prepare(spec.manifest())
     if n == 0:

@@ -196,7 +196,18 @@ def generate_set(
     Returns
     -------
     GenerateReport
+
+    Raises
+    ------
+    DataError
+        Another process is writing the same set folder (:meth:`ShardStore.writer`).
     """
+    with store.writer(spec.manifest()):
+        return _generate_locked(spec, store, client, progress, on_shard, max_shards)
+
+
+def _generate_locked(spec: GenerateSpec, store: ShardStore, client: Any | None, progress: bool,
+                     on_shard: Callable[[int, pd.DataFrame], None] | None, max_shards: int | None) -> GenerateReport:
     from tqdm.auto import tqdm
 
     ranges = shard_ranges(spec.n, spec.shard_size)

@@ -20,7 +20,7 @@ from rwip.data.shards import ShardStore
 from rwip.data.split import split_ids, write_clean
 from rwip.data.trajectories import DataError, read_parquet, to_arrays
 from rwip.stages._app import StageContext, launch
-from rwip.stages.generate import set_name
+from rwip.stages.generate import generate_spec, set_name
 
 log = logging.getLogger("rwip.filter")
 
@@ -37,6 +37,8 @@ def run(ctx: StageContext) -> dict[str, Any]:
     cfg = ctx.cfg
     name = set_name(ctx)
     store = ShardStore(ctx.paths.ocp(name))
+    # Shards written by hand with other settings must not pass as this configuration's.
+    store.check_manifest(generate_spec(cfg, ctx.paths, name).manifest(), f"the generate stage (dvc repro generate@{name})")
     n = cfg.sampling.sets[name].n
     meta = store.read_meta(expect_n=n)
     n_samples = cfg.ocp.n_steps + 1

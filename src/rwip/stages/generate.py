@@ -44,21 +44,25 @@ def solver_settings(ocp: Any) -> dict[str, Any]:
             "compile": ocp.compile, "guess": ocp.guess, "fallback": ocp.fallback}
 
 
+def generate_spec(cfg: Any, paths: Any, name: str) -> GenerateSpec:
+    """What set ``name``'s shards depend on, for a validated configuration."""
+    return GenerateSpec(
+        set_name=name, n=cfg.sampling.sets[name].n, shard_size=cfg.sampling.shard_size,
+        problem=OcpProblem.from_config(cfg.ocp), solver=solver_settings(cfg.ocp), sampling=cfg.sampling,
+        nominal=load_plant_params(cfg, paths), holder_height=cfg.plant.mass_holder_height,
+    )
+
+
 def run(ctx: StageContext) -> dict[str, Any]:
     cfg = ctx.cfg
     name = set_name(ctx)
-    nominal = load_plant_params(cfg, ctx.paths)
-    problem = OcpProblem.from_config(cfg.ocp)
-    settings = solver_settings(cfg.ocp)
+    spec = generate_spec(cfg, ctx.paths, name)
+    problem, settings = spec.problem, spec.solver
     t0 = time.perf_counter()
     # Build (and compile, on a cold cache) here first, so the workers only load the
     # cached library instead of all compiling the same code at once.
     build_solver(problem, None, **settings).warm()
     log.info("solver %s ready in %.1f s", settings["solver"], time.perf_counter() - t0)
-    spec = GenerateSpec(
-        set_name=name, n=cfg.sampling.sets[name].n, shard_size=cfg.sampling.shard_size, problem=problem,
-        solver=settings, sampling=cfg.sampling, nominal=nominal, holder_height=cfg.plant.mass_holder_height,
-    )
     store = ShardStore(ctx.paths.ocp(name, write=True))
     with dask_client(cfg.parallel) as client:
         # RWIP_TQDM_DISABLE=1 (CI, the integration test) keeps logs free of bars.
