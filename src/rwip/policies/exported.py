@@ -48,7 +48,9 @@ from rwip.policies.neural import (
     TorchStepRunner,
     WindowPolicy,
 )
-from rwip.policies.networks import PolicyNet, StatefulRecurrentNet, feature_names, network_from_spec
+from rwip.policies.networks import (
+    PolicyNet, StatefulRecurrentNet, feature_names, network_from_spec, torch_file_bytes,
+)
 
 log = logging.getLogger(__name__)
 
@@ -167,7 +169,8 @@ def save_policy(net: PolicyNet, folder: Path, name: str, extra: dict[str, Any] |
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     net = net.cpu().eval()
-    _atomic(folder / WEIGHTS, lambda tmp: torch.save(net.state_dict(), tmp))
+    weights = torch_file_bytes(lambda buf: torch.save(net.state_dict(), buf))
+    _atomic(folder / WEIGHTS, lambda tmp: tmp.write_bytes(weights))
     units = "rad, rad/s (states); A (previous currents); raw"
     out_spec = {"name": "u", "shape": ["batch", 2], "dtype": "float32", "units": "A, within ±i_max"}
     if net.mode == "stateful":
@@ -203,7 +206,8 @@ def save_policy(net: PolicyNet, folder: Path, name: str, extra: dict[str, Any] |
         }
         onnx_io = (["x"], ["u"], {"window": 0})
     scripted = _quiet_jit(torch.jit.script, module)
-    _atomic(folder / TORCHSCRIPT, lambda tmp: _quiet_jit(torch.jit.save, scripted, str(tmp)))
+    script = torch_file_bytes(lambda buf: _quiet_jit(torch.jit.save, scripted, buf))
+    _atomic(folder / TORCHSCRIPT, lambda tmp: tmp.write_bytes(script))
     _export_onnx(module, example, folder / ONNX, *onnx_io)
     scaling = {"features": feature_names(net.with_currents), "mean": net.in_mean.tolist(),
                "std": net.in_std.tolist(), "out_scale": float(net.out_scale)}

@@ -34,7 +34,7 @@ makes the bound part of the trained function (no train/deploy difference).
 from __future__ import annotations
 
 import copy
-from typing import Any, Mapping, Optional
+from typing import Any, Callable, Mapping, Optional
 
 import torch
 from torch import nn
@@ -476,3 +476,18 @@ def network_from_config(model_cfg: Any, arch: str, i_max: float, seed: int | Non
             return StatefulRecurrentNet(arch, a.hidden, a.layers, list(a.head), a.dropout, a.with_currents, i_max)
         return RecurrentNet(arch, a.hidden, a.layers, list(a.head), a.dropout, a.window, a.with_currents, i_max)
     raise ValueError(f"unknown arch {arch!r} (one of {', '.join(KINDS)})")
+
+
+def torch_file_bytes(save: Callable[[Any], None]) -> bytes:
+    """The bytes ``save(buffer)`` writes, for ``torch.save`` / ``torch.jit.save``.
+
+    Both name the zip archive's root folder after the file they write to; written to
+    a file with a temporary, process-specific name, a retrain that changed nothing
+    would hash differently (and DVC would call everything downstream changed). Through
+    a buffer the root is always ``archive``: identical weights give identical files.
+    """
+    import io
+
+    buf = io.BytesIO()
+    save(buf)
+    return buf.getvalue()

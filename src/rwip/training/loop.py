@@ -42,7 +42,7 @@ import torch
 from tqdm.auto import tqdm
 
 from rwip.data.windows import SequenceSet, WindowSet
-from rwip.policies.networks import PolicyNet
+from rwip.policies.networks import PolicyNet, torch_file_bytes
 from rwip.training.selection import is_check_epoch, patience_exhausted, selection_key
 
 Data = WindowSet | SequenceSet
@@ -184,7 +184,7 @@ def evaluate_loss(net: PolicyNet, data: Data, batch: int = EVAL_BATCH) -> float:
 def _save(path: Path, state: dict[str, Any]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    torch.save(state, tmp)
+    tmp.write_bytes(torch_file_bytes(lambda buf: torch.save(state, buf)))
     os.replace(tmp, path)
 
 
