@@ -70,8 +70,47 @@ def tracking_uri(cfg_tracking: Any, root: Path) -> str:
     return uri
 
 
+#: Seconds the start of a stage waits for a tracking server before it stops.
+PREFLIGHT_TIMEOUT_S = 5.0
+#: Bounds on MLflow's own HTTP retries, so that a server lost mid-stage costs seconds, not minutes.
+HTTP_LIMITS = {"MLFLOW_HTTP_REQUEST_MAX_RETRIES": "1", "MLFLOW_HTTP_REQUEST_TIMEOUT": "10",
+               "MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR": "1"}
+
+
+def preflight(uri: str, timeout: float = PREFLIGHT_TIMEOUT_S) -> None:
+    """Check once, with a short timeout, that a tracking server answers.
+
+    Only ``http(s)://`` URIs are checked (MLflow's ``/health``); local stores need no
+    server. Raises :class:`rwip.config.schema.ConfigError` with one line naming the
+    URI and where it came from, before the stage has done any work.
+    """
+    if not uri.startswith(("http://", "https://")):
+        return
+    import urllib.error
+    import urllib.request
+
+    from rwip.config.schema import ConfigError
+
+    source = "MLFLOW_TRACKING_URI" if os.environ.get("MLFLOW_TRACKING_URI") else "tracking.uri"
+    try:
+        with urllib.request.urlopen(uri.rstrip("/") + "/health", timeout=timeout) as r:  # noqa: S310 - user's server
+            r.read(64)
+    except urllib.error.HTTPError:
+        return  # it answers (a proxy or an older server without /health): good enough
+    except (OSError, ValueError) as exc:
+        reason = getattr(exc, "reason", exc)
+        raise ConfigError(
+            f"config error: {source}: no MLflow server answers at {uri} within {timeout:g} s ({reason}); start "
+            "it, unset MLFLOW_TRACKING_URI to use the project's local store, or set tracking.enabled=false"
+        ) from None
+
+
 class Tracker:
     """One MLflow run; a no-op when ``tracking.enabled`` is false.
+
+    Once a run has started, tracking never costs the stage its work: a logging call
+    that fails (a server that went away) is reported once as a warning and tracking is
+    switched off for the rest of the run.
 
     Use as ``with Tracker.start(cfg, stage, key, root, params) as tr: tr.log_metrics(...)``.
     """
@@ -91,9 +130,13 @@ class Tracker:
         if not cfg.tracking.enabled:
             yield cls(None)
             return
+        uri = tracking_uri(cfg.tracking, root)
+        preflight(uri)
+        if uri.startswith(("http://", "https://")):
+            for k, v in HTTP_LIMITS.items():
+                os.environ.setdefault(k, v)
         import mlflow
 
-        uri = tracking_uri(cfg.tracking, root)
         mlflow.set_tracking_uri(uri)
         exp = mlflow.get_experiment_by_name(cfg.tracking.experiment)
         if exp is None:
@@ -115,26 +158,47 @@ class Tracker:
             or f"{commit[:10]}-{params_hash({k: v for k, v in params.items() if k != 'key'})}",
             "rwip.scale": str(getattr(cfg, "scale_name", "")),
         }
-        with mlflow.start_run(run_name=name, tags=tags):
+        run = mlflow.start_run(run_name=name, tags=tags)
+        tracker = cls(mlflow)
+        status = "FAILED"
+        try:
             flat = flatten(params)
             items = list(flat.items())
             for i in range(0, len(items), 100):  # MLflow caps a batch at 100 params
-                mlflow.log_params(dict(items[i : i + 100]))
-            yield cls(mlflow)
+                tracker._guard("log_params", mlflow.log_params, dict(items[i : i + 100]))
+            yield tracker
+            status = "FINISHED"
+        finally:
+            if tracker.active:
+                tracker._guard("end_run", mlflow.end_run, status)
+            elif mlflow.active_run() is not None and mlflow.active_run().info.run_id == run.info.run_id:
+                with contextlib.suppress(Exception):
+                    mlflow.end_run(status)
+
+    def _guard(self, what: str, fn: Any, *args: Any, **kwargs: Any) -> None:
+        """Call an MLflow function; on failure warn once and stop tracking this run."""
+        if not self.active:
+            return
+        try:
+            fn(*args, **kwargs)
+        except Exception as exc:  # noqa: BLE001 - MLflow and its HTTP client raise many types
+            log.warning("tracking: %s failed (%s: %s); the stage goes on without MLflow for this run",
+                        what, type(exc).__name__, str(exc).splitlines()[0][:200] if str(exc) else "")
+            self.mlflow = None
 
     def log_metrics(self, metrics: Mapping[str, Any], step: int | None = None) -> None:
         if not self.active:
             return
         numeric = {k: float(v) for k, v in flatten(metrics).items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
         if numeric:
-            self.mlflow.log_metrics(numeric, step=step)
+            self._guard("log_metrics", self.mlflow.log_metrics, numeric, step=step)
 
     def log_artifact(self, path: Path, artifact_path: str | None = None) -> None:
         if self.active and Path(path).exists():
             if Path(path).is_dir():
-                self.mlflow.log_artifacts(str(path), artifact_path)
+                self._guard("log_artifacts", self.mlflow.log_artifacts, str(path), artifact_path)
             else:
-                self.mlflow.log_artifact(str(path), artifact_path)
+                self._guard("log_artifact", self.mlflow.log_artifact, str(path), artifact_path)
 
     def log_torch_model(self, model: Any, name: str, input_example: Any, dynamic_axes: tuple[int, ...] = (0,)) -> None:
         """Log a PyTorch model with signature and input example, registered as ``name``.
@@ -173,7 +237,8 @@ class Tracker:
         signature = ModelSignature(inputs=spec(example, dynamic_axes), outputs=spec(with_out, out_axes))
         # Naming the requirements spares MLflow a ~17 s subprocess that infers them.
         requirements = [f"torch=={torch.__version__.split('+')[0]}", f"mlflow=={self.mlflow.__version__}"]
-        mlflow.pytorch.log_model(
+        self._guard(
+            "log_model", mlflow.pytorch.log_model,
             model, name="model", signature=signature, input_example=example,
             registered_model_name=name, pip_requirements=requirements,
             serialization_format="pickle", code_paths=[str(Path(__file__).parent)],

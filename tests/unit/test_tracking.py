@@ -49,6 +49,50 @@ def test_tracking_can_be_switched_off(tmp_path, monkeypatch):
     assert not (tmp_path / "off.db").exists()
 
 
+def _closed_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]  # nothing listens there once the socket is closed
+
+
+def test_an_unreachable_server_stops_the_stage_at_once_with_one_line(tmp_path, monkeypatch):
+    import time
+
+    from rwip.config import ConfigError
+
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"http://127.0.0.1:{_closed_port()}")
+    ran = []
+    t0 = time.perf_counter()
+    with pytest.raises(ConfigError, match=r"MLFLOW_TRACKING_URI: no MLflow server answers at http://127\.0\.0\.1"):
+        execute("demo_stage", lambda ctx: ran.append(1) or {"x": 1}, compose_dict([]), Paths(tmp_path, tmp_path))
+    assert time.perf_counter() - t0 < 15 and not ran  # before any work, in seconds (was ~250 s)
+
+
+def test_tracking_that_fails_mid_stage_never_costs_the_stage_its_work(tmp_path, monkeypatch, caplog):
+    import mlflow
+
+    uri = f"sqlite:///{tmp_path / 'store.db'}"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+
+    def run(ctx):
+        def gone(*a, **k):
+            raise ConnectionError("server went away")
+
+        monkeypatch.setattr(mlflow, "log_metrics", gone)  # the server dies while the stage runs
+        ctx.tracker.log_metrics({"loss": 0.5}, step=0)
+        ctx.tracker.log_metrics({"loss": 0.4}, step=1)
+        return {"answer": 42.0}
+
+    metrics = execute("demo_stage", run, compose_dict([]), Paths(tmp_path, tmp_path),
+                      metrics_dir=lambda ctx: tmp_path / "m")
+    assert metrics["answer"] == 42.0 and (tmp_path / "m" / "metrics.json").exists()
+    warnings = [r for r in caplog.records if "log_metrics failed" in r.getMessage()]
+    assert len(warnings) == 1  # said once, then tracking is off for the run
+    mlflow.set_tracking_uri("")
+
+
 @pytest.mark.parametrize("arch", ["lstm", "fnn"])
 def test_registered_model_runs_on_shapes_other_than_its_example(tmp_path, monkeypatch, arch):
     """The registered network answers like the eager one on any batch size and, stateful,

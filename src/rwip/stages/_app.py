@@ -72,10 +72,12 @@ def execute(
         ctx.tracker = tracker
         metrics = run(ctx)
         metrics = {**metrics, "wall_time_s": round(time.perf_counter() - t0, 3)}
-        tracker.log_metrics(metrics)
-        if metrics_dir is not None:
-            out = metrics_dir(ctx) / "metrics.json"
+        # The stage's own record first: tracking after it may fail without losing it.
+        out = metrics_dir(ctx) / "metrics.json" if metrics_dir is not None else None
+        if out is not None:
             write_json(out, metrics)
+        tracker.log_metrics(metrics)
+        if out is not None:
             tracker.log_artifact(out)
     name = f"{stage}@{key}" if key else stage
     summary = ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in metrics.items()
