@@ -81,6 +81,10 @@ def dask_client(parallel: Any) -> Iterator[Any]:
             client.close()
         return
     n = parallel.n_workers or default_workers()
+    # The scheduler runs in this process, where the stage's logging (Hydra) is at INFO:
+    # its lines (and the tracebacks it logs at INFO when a client disconnects on an
+    # interrupt) are not the stage's business. Warnings and errors still show.
+    logging.getLogger("distributed").setLevel(logging.WARNING)
     # Children inherit the environment at spawn: set the thread caps before starting them.
     saved = {k: os.environ.get(k) for k in SINGLE_THREAD_ENV}
     os.environ.update(SINGLE_THREAD_ENV)

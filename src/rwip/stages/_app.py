@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+import signal
 import sys
 import time
 from dataclasses import dataclass, field
@@ -50,6 +51,23 @@ def write_json(path: Path, data: Any) -> None:
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text(json.dumps(data, indent=2, sort_keys=True, default=float) + "\n")
     tmp.replace(path)
+
+
+#: Exit codes of an interrupted stage: 128 + the signal number, as shells report them.
+EXIT_SIGINT, EXIT_SIGTERM = 130, 143
+
+
+class Interrupted(BaseException):
+    """SIGTERM, raised in the main thread so that every ``finally`` (shard writers, the
+    Dask cluster, the MLflow run) runs as it does for Ctrl-C."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _raise_interrupted(signum: int, frame: Any) -> None:
+    raise Interrupted(signum)
 
 
 def _dvc_mode() -> bool:
@@ -109,12 +127,19 @@ def launch(
             paths = Paths.tracked(root)
         else:
             paths = Paths(read_root=root, write_root=Path(HydraConfig.get().runtime.output_dir))
+        name = f"{stage}@{raw.get('key')}" if raw.get("key") else stage
         try:
             execute(stage, run, raw, paths, metrics_dir)
         except (ConfigError, DataError) as exc:
             # One line naming the key or file; finished outputs stay where they are.
             print(str(exc), file=sys.stderr)
             raise SystemExit(2) from None
+        except (KeyboardInterrupt, Interrupted) as exc:
+            term = isinstance(exc, Interrupted)
+            print(f"{name}: interrupted ({'SIGTERM' if term else 'SIGINT'}); finished work is kept, run the "
+                  "stage again (or dvc repro) to resume", file=sys.stderr)
+            raise SystemExit(EXIT_SIGTERM if term else EXIT_SIGINT) from None
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s: %(message)s")
+    signal.signal(signal.SIGTERM, _raise_interrupted)
     _main()
