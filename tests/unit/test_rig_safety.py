@@ -139,6 +139,52 @@ def test_ctrl_c_writes_zero_and_log_then_propagates(setup, tmp_path):
     assert_zero_from(twin, 30)
 
 
+class Exiting(Exploding):
+    def act(self, x):
+        self.k += 1
+        if self.k > self.at:
+            raise SystemExit("policy called sys.exit")
+        return np.full((1, 2), 2.0)
+
+
+def test_a_policy_raising_systemexit_leaves_an_aborted_log_not_a_completed_one(setup, tmp_path):
+    twin, safe, est = make(setup)
+    path = tmp_path / "e.parquet"
+    with pytest.raises(SystemExit):
+        with guarded(safe):
+            safe.place(np.zeros(2), 0)
+            run_episode(safe, est, Exiting(at=20), 200, path=path)
+    ep = read_episode(path)
+    assert ep.reason == "aborted" and not ep.completed
+    assert ep.meta["stop_tick"] is not None and "SystemExit: policy called sys.exit" in ep.meta["detail"]
+    assert len(ep.frame) == 20
+    assert_zero_from(twin, 20)
+
+
+def test_a_signal_during_the_log_write_still_leaves_the_log(setup, tmp_path, monkeypatch):
+    import os
+    import signal
+
+    from rwip.rig import episode
+
+    twin, safe, est = make(setup)
+    path = tmp_path / "s.parquet"
+    real = episode.pq.write_table
+
+    def write_then_signal(table, where, *a, **k):
+        os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C lands in the middle of the write
+        real(table, where, *a, **k)
+
+    monkeypatch.setattr(episode.pq, "write_table", write_then_signal)
+    with pytest.raises(KeyboardInterrupt):
+        with guarded(safe):
+            safe.place(np.zeros(2), 0)
+            run_episode(safe, est, ZeroPolicy(), 30, path=path)
+    monkeypatch.setattr(episode.pq, "write_table", real)
+    assert read_episode(path).reason == "completed"
+    assert not list(tmp_path.glob(".*.tmp"))
+
+
 def test_exception_outside_the_loop_still_zeroes(setup):
     twin, safe, est = make(setup)
     with pytest.raises(RuntimeError, match="boom"):

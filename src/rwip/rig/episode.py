@@ -17,12 +17,15 @@ policy, config fingerprint …) is JSON in the Parquet key-value metadata ``rwip
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
+import signal
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 import pandas as pd
@@ -131,9 +134,10 @@ def run_episode(
 
     Raises
     ------
-    KeyboardInterrupt
-        Re-raised after zeroing the current and writing the log with reason
-        ``interrupted`` (Ctrl-C, SIGTERM).
+    BaseException
+        Ctrl-C, SIGTERM (reason ``interrupted``) or any other ``BaseException`` such as
+        a ``SystemExit`` raised inside the policy (reason ``aborted``, the type and
+        message in ``detail``): re-raised after zeroing the current and writing the log.
     Exception
         A failure of the rig itself, re-raised after zeroing and writing the log with
         reason ``rig_error``.
@@ -143,7 +147,9 @@ def run_episode(
     nan2 = np.full(2, np.nan)
     estimator.reset()
     policy.reset(1)
-    reason, stop_tick, detail = "completed", None, ""
+    # None until the loop has run to its end or something stopped it: a log is never
+    # marked completed by default.
+    reason, stop_tick, detail = None, None, ""
     interrupted: BaseException | None = None  # re-raised once the log is written
     try:
         for k in range(n_ticks + 1):
@@ -166,32 +172,68 @@ def run_episode(
                 rows.append(_row(k, m, x, np.zeros(2), u_cmd if u_cmd.shape == (2,) else nan2, rig.period))
                 raise
             rows.append(_row(k, m, x, u_out, u_cmd, rig.period))
+        if reason is None:
+            reason = "completed"
     except SafetyStop as stop:
         reason, stop_tick, detail = stop.reason, stop.tick, stop.detail
         if not rows or rows[-1][0] != stop.tick:
             m = rig.last_measurement if rig.last_measurement is not None and rig.last_measurement.tick == stop.tick else None
             rows.append(_row(stop.tick, m, np.full(6, np.nan), np.zeros(2), nan2, rig.period))
-    except KeyboardInterrupt as exc:
-        rig.zero()
-        reason, stop_tick, detail = "interrupted", rig.tick, type(exc).__name__
-        interrupted = exc
     except Exception as exc:  # the rig itself failed (driver error, lost device)
-        try:
-            rig.zero()
-        except Exception:
-            log.exception("zeroing the current after a rig error failed")
+        _zero_quietly(rig)
         reason, stop_tick, detail = "rig_error", rig.tick, f"{type(exc).__name__}: {exc}"
         interrupted = exc
+    except BaseException as exc:  # Ctrl-C, SIGTERM, SystemExit from a policy or a library
+        _zero_quietly(rig)
+        signal_like = isinstance(exc, KeyboardInterrupt) or type(exc).__name__ == "Interrupted"
+        reason = "interrupted" if signal_like else "aborted"
+        stop_tick, detail = rig.tick, f"{type(exc).__name__}: {exc}".rstrip(": ")
+        interrupted = exc
     finally:
+        if reason is None:  # cannot happen by the handlers above; never call it completed
+            reason, stop_tick, detail = "aborted", rig.tick, "unknown"
         meta.update(reason=reason, stop_tick=stop_tick, detail=detail, n_ticks=n_ticks, period=rig.period)
         frame = pd.DataFrame(rows, columns=list(LOG_COLUMNS))
         frame["k"] = frame["k"].astype(np.int64)
         result = EpisodeLog(frame, meta)
         if path is not None:
-            write_episode(result, path)
+            with _signals_deferred():
+                write_episode(result, path)
     if interrupted is not None:
         raise interrupted
     return result
+
+
+def _zero_quietly(rig: SafeRig) -> None:
+    try:
+        rig.zero()
+    except Exception:
+        log.exception("zeroing the current after a stop failed")
+
+
+@contextlib.contextmanager
+def _signals_deferred() -> Iterator[None]:
+    """Hold SIGINT and SIGTERM while the log is written; they are raised right after.
+
+    A signal in the middle of the write would otherwise leave no log at all (and a
+    temporary file), although the run's end is exactly what the log must record. The
+    handlers are swapped rather than the signal mask set: the kernel may deliver a
+    process signal to any thread (pyarrow's pool among them), and Python runs the
+    handler in the main thread whichever thread received it.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pending: list[int] = []
+    held = (signal.SIGINT, signal.SIGTERM)
+    old = {s: signal.signal(s, lambda signum, frame: pending.append(signum)) for s in held}
+    try:
+        yield
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+        for s in dict.fromkeys(pending):
+            signal.raise_signal(s)
 
 
 def write_episode(ep: EpisodeLog, path: Path) -> None:
