@@ -108,6 +108,8 @@ class StateGroup:
     params: np.ndarray
     plant: pd.DataFrame
     cell: dict[str, float] = field(default_factory=dict)
+    #: Per-row group names when several groups are batched together (else ``name``).
+    row_groups: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.state_id)
@@ -115,11 +117,13 @@ class StateGroup:
     def head(self, n: int) -> "StateGroup":
         """The first ``n`` states."""
         return StateGroup(self.protocol, self.name, self.state_id[:n], self.x0[:n], self.params[:n],
-                          self.plant.iloc[:n].reset_index(drop=True), dict(self.cell))
+                          self.plant.iloc[:n].reset_index(drop=True), dict(self.cell),
+                          None if self.row_groups is None else self.row_groups[:n])
 
     def frame(self) -> pd.DataFrame:
         """One row per state: :data:`KEY_COLUMNS`, ``x0_*``, ``p_*``, :data:`PLANT_COLUMNS`."""
-        head = pd.DataFrame({"protocol": self.protocol, "group": self.name,
+        head = pd.DataFrame({"protocol": self.protocol,
+                             "group": self.name if self.row_groups is None else self.row_groups,
                              "state_id": np.asarray(self.state_id, dtype=np.int64)})
         return pd.concat([head, pd.DataFrame(self.x0, columns=list(X0_COLUMNS)),
                           pd.DataFrame(self.params, columns=list(PARAM_COLUMNS)),

@@ -52,17 +52,28 @@ SCORE_COLUMNS = ("success", "settled", "blown_up", "margin", "cost", "max_phidot
                  "speed_limit_time")
 
 
+#: Largest rollout batch (states), measured with ``benchmarks/robustness.py``.
+MAX_BATCH = 1000
+
+
 def concat_groups(groups: list[StateGroup]) -> StateGroup:
-    """Several groups as one batch (one rollout instead of one per group)."""
-    return StateGroup(
-        protocol=groups[0].protocol, name="+".join(g.name for g in groups),
+    """Several groups as one batch; each row keeps its group's name in ``frame()``."""
+    names = np.concatenate([[g.name] * len(g) for g in groups])
+    out = StateGroup(
+        protocol=groups[0].protocol, name="+".join(dict.fromkeys(g.name for g in groups)),
         state_id=np.concatenate([g.state_id for g in groups]), x0=np.concatenate([g.x0 for g in groups]),
         params=np.concatenate([g.params for g in groups]),
         plant=pd.concat([g.plant for g in groups], ignore_index=True))
+    out.row_groups = names
+    return out
 
 
-def _frames(groups: list[StateGroup]) -> pd.DataFrame:
-    return pd.concat([g.frame() for g in groups], ignore_index=True)
+def _slice(g: StateGroup, start: int, stop: int) -> StateGroup:
+    out = StateGroup(g.protocol, g.name, g.state_id[start:stop], g.x0[start:stop], g.params[start:stop],
+                     g.plant.iloc[start:stop].reset_index(drop=True), dict(g.cell))
+    if g.row_groups is not None:
+        out.row_groups = g.row_groups[start:stop]
+    return out
 
 
 def resolve(name: str, roles: Any) -> str:
@@ -74,8 +85,10 @@ def run_policies(cfg: Any, groups: list[StateGroup], factory: PolicyFactory, set
                  plant: Plant) -> tuple[pd.DataFrame, dict[str, float]]:
     """Roll every configured policy out on every group; one row per (state, policy).
 
-    Non-MPC policies run each protocol as one batch; MPC runs the first
-    ``robustness.mpc.random_n`` states of each random set and no map cell.
+    Every group (a random set, a map cell) is one batch, split into batches of at most
+    :data:`MAX_BATCH` states: batching a whole protocol at once (6000 map states) is
+    slower, not faster, for the recurrent networks (``benchmarks/robustness.py``). MPC
+    runs the first ``robustness.mpc.random_n`` states of each random set and no map cell.
 
     Returns
     -------
@@ -99,14 +112,18 @@ def run_policies(cfg: Any, groups: list[StateGroup], factory: PolicyFactory, set
                 if protocol != "random" or cfg.robustness.mpc.random_n == 0:
                     continue
                 members = [g.head(min(cfg.robustness.mpc.random_n, len(g))) for g in members]
-            batch = concat_groups(members)
-            policy, sub = factory.build(label, batch, extra, mpc_n=len(batch))
-            result = rollout(policy, sub.x0, sub.params, settings, plant)
-            sc = score(result, settings)
-            sc["margin"] = settling_margin(result.x, settings.dt, settings.criterion)
-            rows = _frames(members)
-            rows.insert(0, "policy", label)
-            frames.append(pd.concat([rows, sc[list(SCORE_COLUMNS)]], axis=1))
+            if label == "mpc":  # one MPC policy for all its states (it solves per state anyway)
+                members = [concat_groups(members)]
+            for group in members:
+                for start in range(0, len(group), MAX_BATCH):
+                    batch = _slice(group, start, start + MAX_BATCH)
+                    policy, sub = factory.build(label, batch, extra, mpc_n=len(batch))
+                    result = rollout(policy, sub.x0, sub.params, settings, plant)
+                    sc = score(result, settings)
+                    sc["margin"] = settling_margin(result.x, settings.dt, settings.criterion)
+                    rows = batch.frame()
+                    rows.insert(0, "policy", label)
+                    frames.append(pd.concat([rows, sc[list(SCORE_COLUMNS)]], axis=1))
         seconds[label] = time.perf_counter() - t0
         log.info("robustness: %s in %.1f s", label, seconds[label])
     if not frames:
