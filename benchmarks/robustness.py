@@ -3,10 +3,10 @@
 The map of ``conf/robustness`` (30 cells × 200 states by default) rolled out by six
 policies — free, the nominal LQR, the oracle LQR (one design per cell), and the three
 networks (trained ``models/<name>`` when present, else untrained networks of the
-configured size: speed does not depend on the weights) — through
-:func:`rwip.evaluation.robustness.run_policies`, which runs each protocol as one batch.
-The baseline, measured in the same run, rolls each cell out as its own batch (what a
-per-cell loop would do). The ceiling's window-constrained OCP solves are timed
+configured size: speed does not depend on the weights) — one batch per map cell, as
+:func:`rwip.evaluation.robustness.run_policies` runs them. The baseline, measured in the
+same run, rolls the whole map out as one batch of 6000 states (the obvious alternative,
+and slower for the recurrent networks). The ceiling's window-constrained OCP solves are timed
 separately on a few states per cell kind (they run once per configuration, in the
 ``ceiling`` stage, not per policy).
 
@@ -74,9 +74,10 @@ def main(ceiling_states: int = 3) -> str:
             rows.append((label, one, per_cell))
     total_one = sum(r[1] for r in rows)
     total_cells = sum(r[2] for r in rows)
-    table = ["| policy | one batch (s) | per-cell batches (s) | speed-up |", "|---|---|---|---|"]
-    table += [f"| {label} | {a:.2f} | {b:.2f} | {b / a:.1f}× |" for label, a, b in rows]
-    table.append(f"| **all {len(rows)}** | **{total_one:.1f}** | {total_cells:.1f} | {total_cells / total_one:.1f}× |")
+    table = ["| policy | per-cell batches, as the stage (s) | baseline: one batch of all (s) | speed-up |",
+             "|---|---|---|---|"]
+    table += [f"| {label} | {b:.2f} | {a:.2f} | {a / b:.2f}× |" for label, a, b in rows]
+    table.append(f"| **all {len(rows)}** | **{total_cells:.1f}** | {total_one:.1f} | {total_one / total_cells:.2f}× |")
 
     spec = ceiling_spec(cfg, cells)
     picks = [g for g in cells if (g.cell["mass_frac"], g.cell["spring_scale"]) in ((0.0, 1.0), (0.3, 0.8), (0.6, 0.6))]
@@ -95,11 +96,12 @@ def main(ceiling_states: int = 3) -> str:
         f"{len(cells)} cells × {cfg.robustness.map.n} states = {n_states} rollouts of {settings.n_steps} steps per "
         f"policy (RK4 at {settings.dt * 1e3:g} ms, saturation and speed limit on), networks on "
         f"`{cfg.evaluate.backend}`, torch threads {torch.get_num_threads()}. Baseline: the same rollouts, one batch "
-        "per cell, measured in the same run.",
+        "for the whole map, measured in the same run.",
         "",
         *table,
         "",
-        f"Goal (issue 12): the whole map, six policies, ≤ 60 s on 2 cores without the ceiling → {total_one:.1f} s.",
+        f"Goal (issue 12): the whole map, six policies, ≤ 60 s on 2 cores without the ceiling → {total_cells:.1f} s "
+        "(one process; the stage runs the policies one after another).",
         "",
         "Ceiling (window-constrained OCP, solved once per configuration by the `ceiling` stage, on Dask), "
         f"{ceiling_states} states per cell, one core: " + "; ".join(timing) + ". The stage's own `metrics.json` "
