@@ -114,11 +114,15 @@ class StateGroup:
     def __len__(self) -> int:
         return len(self.state_id)
 
+    def rows(self, start: int, stop: int) -> "StateGroup":
+        """States ``start`` to ``stop - 1``."""
+        return StateGroup(self.protocol, self.name, self.state_id[start:stop], self.x0[start:stop],
+                          self.params[start:stop], self.plant.iloc[start:stop].reset_index(drop=True),
+                          dict(self.cell), None if self.row_groups is None else self.row_groups[start:stop])
+
     def head(self, n: int) -> "StateGroup":
         """The first ``n`` states."""
-        return StateGroup(self.protocol, self.name, self.state_id[:n], self.x0[:n], self.params[:n],
-                          self.plant.iloc[:n].reset_index(drop=True), dict(self.cell),
-                          None if self.row_groups is None else self.row_groups[:n])
+        return self.rows(0, n)
 
     def frame(self) -> pd.DataFrame:
         """One row per state: :data:`KEY_COLUMNS`, ``x0_*``, ``p_*``, :data:`PLANT_COLUMNS`."""

@@ -68,14 +68,6 @@ def concat_groups(groups: list[StateGroup]) -> StateGroup:
     return out
 
 
-def _slice(g: StateGroup, start: int, stop: int) -> StateGroup:
-    out = StateGroup(g.protocol, g.name, g.state_id[start:stop], g.x0[start:stop], g.params[start:stop],
-                     g.plant.iloc[start:stop].reset_index(drop=True), dict(g.cell))
-    if g.row_groups is not None:
-        out.row_groups = g.row_groups[start:stop]
-    return out
-
-
 def resolve(name: str, roles: Any) -> str:
     """A policy name, or the policy a role (``nominal_nn``, ``robust_nn``, ``rnn_nn``) names."""
     return getattr(roles, name, name) if name in ("nominal_nn", "rnn_nn", "robust_nn") else name
@@ -111,12 +103,11 @@ def run_policies(cfg: Any, groups: list[StateGroup], factory: PolicyFactory, set
             if label == "mpc":
                 if protocol != "random" or cfg.robustness.mpc.random_n == 0:
                     continue
-                members = [g.head(min(cfg.robustness.mpc.random_n, len(g))) for g in members]
-            if label == "mpc":  # one MPC policy for all its states (it solves per state anyway)
-                members = [concat_groups(members)]
+                # One MPC policy for all its states: it solves state by state anyway.
+                members = [concat_groups([g.head(min(cfg.robustness.mpc.random_n, len(g))) for g in members])]
             for group in members:
                 for start in range(0, len(group), MAX_BATCH):
-                    batch = _slice(group, start, start + MAX_BATCH)
+                    batch = group.rows(start, start + MAX_BATCH)
                     policy, sub = factory.build(label, batch, extra, mpc_n=len(batch))
                     result = rollout(policy, sub.x0, sub.params, settings, plant)
                     sc = score(result, settings)
