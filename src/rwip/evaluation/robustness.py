@@ -375,15 +375,10 @@ def run_robustness(cfg: Any, paths: Any, out_dir: Path, tracker: Tracker | None 
         The metrics (``metrics.json``).
     """
     from rwip.evaluation import figures
-    from rwip.evaluation.run import _finite, _torch_threads, _write_table
+    from rwip.evaluation.run import _finite, _write_table, prepare
 
     out_dir = Path(out_dir)
-    tracker = tracker or Tracker(None)
-    plant = plant or Plant()
-    settings = RolloutSettings.from_config(cfg)
-    factory = factory or PolicyFactory(cfg, paths, plant)
-    factory.check()
-    _torch_threads(cfg)
+    tracker, plant, settings, factory = prepare(cfg, paths, tracker, plant, factory)
     if inputs is None:
         groups = all_groups(cfg, factory.nominal())
         inputs = RobustnessInputs(groups, load_ceiling(paths, cfg, groups))

@@ -74,6 +74,19 @@ def _torch_threads(cfg: Any) -> None:
         torch.set_num_threads(n)
 
 
+def prepare(cfg: Any, paths: Paths, tracker: Tracker | None, plant: Plant | None,
+            factory: PolicyFactory | None) -> tuple[Tracker, Plant, RolloutSettings, PolicyFactory]:
+    """What every closed-loop stage starts with: the tracker, the numeric plant, the
+    rollout settings and a policy factory whose models were checked to exist (and torch
+    threads set for the networks)."""
+    tracker = tracker or Tracker(None)
+    plant = plant or Plant()
+    factory = factory or PolicyFactory(cfg, paths, plant)
+    factory.check()
+    _torch_threads(cfg)
+    return tracker, plant, RolloutSettings.from_config(cfg), factory
+
+
 def load_sets(cfg: Any, paths: Paths) -> dict[str, TestSet]:
     """The first ``evaluate.n_test`` test trajectories of every set in ``evaluate.sets``."""
     known = set(cfg.sampling.sets)
@@ -115,12 +128,7 @@ def run_evaluation(cfg: Any, paths: Paths, out_dir: Path, tracker: Tracker | Non
         The metrics written to ``metrics.json``.
     """
     out_dir = Path(out_dir)
-    tracker = tracker or Tracker(None)
-    plant = plant or Plant()
-    settings = RolloutSettings.from_config(cfg)
-    factory = factory or PolicyFactory(cfg, paths, plant)
-    factory.check()
-    _torch_threads(cfg)
+    tracker, plant, settings, factory = prepare(cfg, paths, tracker, plant, factory)
     sets = sets if sets is not None else load_sets(cfg, paths)
     ev = cfg.evaluate
 
@@ -235,4 +243,4 @@ def _figures(results: pd.DataFrame, responses: dict[str, np.ndarray], ref_set: T
         figures.success_plane(df, folder / f"{name}.png", title)
 
 
-__all__ = ["run_evaluation", "load_sets", "RESULTS"]
+__all__ = ["run_evaluation", "load_sets", "prepare", "RESULTS"]

@@ -233,26 +233,33 @@ def table_failures(inputs: Inputs, paths: Paths, pub: Published, which: str) -> 
 
 
 # ---------------------------------------------------------------- Table 4.4
+def _success_rows(doc: Any, pub: Published, out: Built, extra: Any) -> pd.DataFrame:
+    """Rows of a Table 4.4 (either protocol): policy, role, set, k of n with its interval,
+    ``extra(r)``'s columns, and the thesis's cells for the roles it printed."""
+    t_n, t_succ = pub.table_4_4()
+    out.thesis_rows = sum(len(v) for v in t_succ.values())
+    rows = []
+    for r in _rows(doc):
+        n, k = int(r["n"]), int(r["successes"])
+        role = r.get("role") or ""
+        row = {"policy": r["policy"], "role": role_title(role), "parameters": set_title(r["set"]), "n": n,
+               "successes": k, "success rate": pct(k / n) if n else "", CI: ci_text(k, n), **extra(r)}
+        tk = t_succ.get(role, {}).get(r["set"])
+        out.matched += tk is not None and bool(n)
+        row.update(thesis_success_cells(k, n, tk, t_n))
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
 def table_4_4(inputs: Inputs, paths: Paths, pub: Published) -> Built:
     """Table 4.4: successes over every test trajectory; nominal and robust NN, then the
     baselines and every further evaluated policy."""
     out = Built()
-    t_n, t_succ = pub.table_4_4()
-    out.thesis_rows = sum(len(v) for v in t_succ.values())
+    out.thesis_rows = sum(len(v) for v in pub.table_4_4()[1].values())
     doc = inputs.json(paths.evaluate() / "tables" / "table_4_4.json", "evaluate", out.notes)
     if doc is None:
         return out
-    rows = []
-    for r in _rows(doc):
-        n, k = int(r["n"]), int(r["successes"])
-        row = {"policy": r["policy"], "role": role_title(r["role"]), "parameters": set_title(r["set"]), "n": n,
-               "successes": k, "success rate": pct(k / n), CI: ci_text(k, n),
-               "J/J_OCP mean": _num(r.get("cost_ratio_mean"))}
-        tk = t_succ.get(r["role"], {}).get(r["set"])
-        out.matched += tk is not None and bool(n)
-        row.update(thesis_success_cells(k, n, tk, t_n))
-        rows.append(row)
-    frame = pd.DataFrame(rows)
+    frame = _success_rows(doc, pub, out, lambda r: {"J/J_OCP mean": _num(r.get("cost_ratio_mean"))})
     if out.matched < out.thesis_rows:
         out.notes.append("Some thesis rows have no counterpart: the policies of `evaluate.roles.nominal_nn` / "
                          "`robust_nn` were not evaluated on every set.")
@@ -558,26 +565,19 @@ def table_4_4_random(inputs: Inputs, paths: Paths, pub: Published) -> Built:
     """Table 4.4 on the ``random`` protocol (unfiltered random initial states), with the
     achievable ceiling and the fraction of it each policy reaches, the thesis beside."""
     out = Built()
-    t_n, t_succ = pub.table_4_4()
-    out.thesis_rows = sum(len(v) for v in t_succ.values())
+    out.thesis_rows = sum(len(v) for v in pub.table_4_4()[1].values())
     doc = inputs.json(paths.robustness() / "tables" / "random.json", "robustness", out.notes)
     if doc is None:
         return out
-    rows = []
-    for r in _rows(doc):
-        n, k = int(r["n"]), int(r["successes"])
-        row = {"policy": r["policy"], "role": role_title(r.get("role") or ""), "parameters": set_title(r["set"]),
-               "n": n, "successes": k, "success rate": pct(k / n) if n else "", CI: ci_text(k, n),
-               "ceiling": pct(_num(r["ceiling_rate"])), "ceiling n": int(r["ceiling_n"]),
-               f"ceiling {CI}": ci_text(int(r["ceiling_k"]), int(r["ceiling_n"])),
-               "of ceiling": pct(_num(r["of_ceiling"])),
-               f"of ceiling {CI}": ci_text(int(r["of_ceiling_k"]), int(r["of_ceiling_n"])),
-               "J/J_ceiling mean": _num(r.get("cost_ratio_mean"))}
-        tk = t_succ.get(r.get("role") or "", {}).get(r["set"])
-        out.matched += tk is not None and bool(n)
-        row.update(thesis_success_cells(k, n, tk, t_n))
-        rows.append(row)
-    frame = pd.DataFrame(rows)
+
+    def ceiling_cells(r: Mapping[str, Any]) -> dict[str, Any]:
+        return {"ceiling": pct(_num(r["ceiling_rate"])), "ceiling n": int(r["ceiling_n"]),
+                f"ceiling {CI}": ci_text(int(r["ceiling_k"]), int(r["ceiling_n"])),
+                "of ceiling": pct(_num(r["of_ceiling"])),
+                f"of ceiling {CI}": ci_text(int(r["of_ceiling_k"]), int(r["of_ceiling_n"])),
+                "J/J_ceiling mean": _num(r.get("cost_ratio_mean"))}
+
+    frame = _success_rows(doc, pub, out, ceiling_cells)
     out.has_numbers = bool(len(frame))
     out.table = Table(
         "Table 4.4 on random initial conditions (the thesis's protocol): unfiltered states, the achievable ceiling",
