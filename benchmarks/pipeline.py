@@ -52,6 +52,22 @@ def projected_s(stage: str, wall: float, metrics: dict, quick: dict, thesis: dic
         rest = wall - mpc
         return (rest * thesis["evaluate"]["n_test"] / quick["evaluate"]["n_test"]
                 + mpc * thesis["evaluate"]["mpc"]["n_traj"] / max(1, quick["evaluate"]["mpc"]["n_traj"]))
+    if name in ("ceiling", "robustness"):
+        def cells(c):
+            m = c["robustness"]["map"]
+            return len(m["mass_frac"]) * len(m["spring_scale"]) * len(m["friction_scale"]) * len(m["rest_offset"])
+
+        r = lambda c: c["robustness"]  # noqa: E731
+        if name == "ceiling":
+            states = lambda c: r(c)["ceiling"]["random_n"] * len(r(c)["random"]["sets"]) + r(c)["ceiling"]["map_n"] * cells(c)  # noqa: E731,E501
+            solving = metrics.get("solve_wall_s", wall)
+            return wall - solving + solving * states(thesis) / max(1, states(quick))
+        states = lambda c: r(c)["random"]["n"] * len(r(c)["random"]["sets"]) + r(c)["map"]["n"] * cells(c)  # noqa: E731
+        per = metrics.get("rollout_s") or {}
+        mpc = per.get("mpc", 0.0)
+        rest = sum(v for k, v in per.items() if k != "mpc")
+        mpc_ratio = thesis["robustness"]["mpc"]["random_n"] / max(1, quick["robustness"]["mpc"]["random_n"])
+        return wall - mpc - rest + rest * states(thesis) / states(quick) + mpc * mpc_ratio
     if name == "rig_trials":
         return wall * thesis["rig"]["trials"]["n_positions"] / quick["rig"]["trials"]["n_positions"]
     if name == "sysid_record":
