@@ -21,7 +21,7 @@ from rwip.ocp import OcpProblem
 from rwip.ocp.problem import WindowBox
 from rwip.paths import Paths
 from rwip.plant import Plant, PlantParams
-from rwip.policies.base import LinearPolicy, PlantLqrPolicy, ZeroPolicy, plant_lqr_policy
+from rwip.policies.base import PlantLqrPolicy, ZeroPolicy, plant_lqr_policy
 
 SMALL_MAP = ["robustness.map.mass_frac=[0.0,0.3,0.6]", "robustness.map.spring_scale=[1.0,0.8,0.6]"]
 
