@@ -291,5 +291,7 @@ parallel:
   scheduler: null
   n_workers: null
   threads_per_worker: 1
+shards:
+  overwrite: false
 scale_name: thesis
 key: null

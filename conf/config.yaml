@@ -12,6 +12,7 @@ defaults:
   - rig: twin
   - tracking: mlflow
   - parallel: local
+  - shards: default
   - scale: thesis
   - _self_
   - override hydra/launcher: joblib

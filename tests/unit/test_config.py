@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
@@ -54,3 +55,17 @@ def test_bad_values_stop_with_one_line_naming_the_key(override, key):
     message = str(err.value)
     assert "\n" not in message
     assert key in message, message
+
+
+@pytest.mark.parametrize("override,key", [
+    ("sampling.perturbation.mass_frac=[0,1.5]", "sampling.perturbation.mass_frac"),
+    ("sampling.perturbation.spring_scale=[0.0,1.0]", "sampling.perturbation.spring_scale"),
+    ("robustness.map.mass_frac=[0.0,0.9]", "robustness.map.mass_frac"),
+    ("sampling.thetadot_max=50", "sampling.thetadot_max"),
+    ("sampling.phidot_max=400", "sampling.phidot_max"),
+])
+def test_ranges_beyond_what_the_rig_and_physics_allow_are_refused(override, key):
+    from rwip.config import ConfigError
+
+    with pytest.raises(ConfigError, match=rf"config error: {re.escape(key)}"):
+        compose([override])

@@ -109,9 +109,15 @@ def test_killed_run_resumes_to_identical_data_and_dask_matches_in_process(cfg, t
     pd.testing.assert_frame_equal(steps, ref_steps)
     pd.testing.assert_frame_equal(meta, ref_meta)
 
-    # A changed configuration never mixes with old shards.
+    # A changed configuration never mixes with old shards, and never deletes them
+    # silently: it stops, naming what differs, unless told to discard them.
     changed = GenerateSpec(**{**spec.__dict__, "n": 4})
-    assert ShardStore(tmp_path / "ref").prepare(changed.manifest()) == 0
+    before = sorted(p.name for p in ref.meta_dir.iterdir())
+    with pytest.raises(DataError, match=r"holds 3 finished shard\(s\) of another configuration \(differs in: n\).*"
+                                        r"shards.overwrite=true"):
+        generate_set(changed, ref, client=None, progress=False)
+    assert sorted(p.name for p in ref.meta_dir.iterdir()) == before
+    assert ShardStore(tmp_path / "ref").prepare(changed.manifest(), overwrite=True) == 0
 
 
 @pytest.mark.parametrize("damage", ["truncate_steps", "empty_meta", "foreign_meta"])

@@ -107,6 +107,20 @@ class OcpSection(_Section):
 
 
 # ------------------------------------------------------------------ sampling
+#: What the rig and the physics allow a perturbation to be: the mass holder takes at most
+#: 20 weights of 50 g (1 kg ≈ 0.67 m_p); springs from a tenth to twice their stiffness;
+#: joint friction up to five times; spring rest angles within ±0.2 rad.
+PERTURBATION_BOUNDS = {"mass_frac": (0.0, 0.7), "spring_scale": (0.1, 2.0), "friction_scale": (0.0, 5.0),
+                       "rest_offset": (-0.2, 0.2)}
+
+
+def _bounded(section: str, key: str, values: list[float]) -> None:
+    lo, hi = PERTURBATION_BOUNDS[key]
+    bad = [v for v in values if not lo <= v <= hi]
+    if bad:
+        raise ValueError(f"{section}.{key}: values must lie in [{lo}, {hi}] (got {bad})")
+
+
 class PerturbationSection(_Section):
     mass_frac: list[float]
     spring_scale: list[float]
@@ -116,8 +130,8 @@ class PerturbationSection(_Section):
 
     @model_validator(mode="after")
     def _ranges(self) -> "PerturbationSection":
-        if self.mass_frac[0] < 0 or self.spring_scale[0] < 0 or self.friction_scale[0] < 0:
-            raise ValueError("perturbation ranges must be >= 0")
+        for key in ("mass_frac", "spring_scale", "friction_scale"):
+            _bounded("sampling.perturbation", key, getattr(self, key))
         return self
 
 
@@ -129,8 +143,8 @@ class SampleSet(_Section):
 class SamplingSection(_Section):
     seed: int = Field(ge=0)
     theta_max: float = Field(gt=0, le=math.pi / 2)
-    thetadot_max: float = Field(ge=0)
-    phidot_max: float = Field(ge=0)
+    thetadot_max: float = Field(ge=0, le=20.0, description="rad/s")
+    phidot_max: float = Field(ge=0, le=1000.0, description="rad/s; at most plant.wheel_speed_max")
     perturbation: PerturbationSection
     sets: dict[str, SampleSet]
     shard_size: int = Field(ge=1)
@@ -280,12 +294,9 @@ class MapProtocol(_Section):
 
     @model_validator(mode="after")
     def _axes(self) -> "MapProtocol":
-        for key, lo, hi in (("mass_frac", 0.0, 2.0), ("spring_scale", 0.05, 2.0), ("friction_scale", 0.0, 5.0),
-                            ("rest_offset", -0.2, 0.2)):
+        for key in ("mass_frac", "spring_scale", "friction_scale", "rest_offset"):
             values = getattr(self, key)
-            bad = [v for v in values if not lo <= v <= hi]
-            if bad:
-                raise ValueError(f"robustness.map.{key}: values must lie in [{lo}, {hi}] (got {bad})")
+            _bounded("robustness.map", key, values)
             if len(set(values)) != len(values):
                 raise ValueError(f"robustness.map.{key}: duplicate values {values}")
         return self
@@ -350,6 +361,10 @@ class TrackingSection(_Section):
     experiment: str = Field(min_length=1)
 
 
+class ShardsSection(_Section):
+    overwrite: bool = Field(description="discard finished shards of another configuration instead of stopping")
+
+
 class ParallelSection(_Section):
     scheduler: str | None = None
     n_workers: int | None = Field(default=None, ge=1)
@@ -368,8 +383,16 @@ class RwipConfig(_Section):
     rig: RigSection
     tracking: TrackingSection
     parallel: ParallelSection
+    shards: ShardsSection
     scale_name: Literal["thesis", "quick"] = "thesis"
     key: str | None = None
+
+    @model_validator(mode="after")
+    def _wheel_limit(self) -> "RwipConfig":
+        if self.sampling.phidot_max > self.plant.wheel_speed_max:
+            raise ValueError(f"sampling.phidot_max ({self.sampling.phidot_max}) must be <= plant.wheel_speed_max "
+                             f"({self.plant.wheel_speed_max}): the drive cannot start a wheel beyond its limit")
+        return self
 
 
 def location(loc: tuple[Any, ...]) -> str:
@@ -396,8 +419,11 @@ def validate(cfg: Mapping[str, Any]) -> RwipConfig:
             msg = "missing key"
         given = err.get("input")
         shown = "" if err["type"] == "missing" or isinstance(given, dict) or "got" in msg else f" (got {given!r})"
-        if msg.startswith(key + "."):  # a cross-field rule already names its keys
-            key, msg = msg.split(" ", 1)
+        first = msg.split(" ", 1)[0].rstrip(":")
+        named = "." in first and first.replace(".", "").replace("_", "").isalnum()
+        if " " in msg and (msg.startswith(key + ".") or (key == "config" and named)):
+            # a cross-field rule already names its keys
+            key, msg = first, msg.split(" ", 1)[1]
         raise ConfigError(f"config error: {key}: {msg}{shown}") from None
     # The rig's sections depend on its kind; rwip.rig validates them (all stages, so a
     # typo under rig.* is caught before hours of OCP solving, not at the rig stage).

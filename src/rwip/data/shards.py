@@ -13,8 +13,9 @@ shard is finished exactly when its metadata file exists. A killed run therefore
 leaves only finished shards (plus, at most, a steps file without metadata, which is
 redone), and a restarted run solves the missing shards only.
 
-If the manifest differs (a changed configuration), the old shards are stale: they are
-deleted before anything is solved, so a folder never mixes two configurations.
+If the manifest differs (a changed configuration), the folder never mixes the two: a
+run that finds finished shards of another configuration stops and keeps them, naming
+what differs, unless it is told to discard them (``shards.overwrite=true``).
 
 One writer at a time: a writer holds ``<folder>/.writer.lock`` (its host, process id,
 start time and configuration) from before it touches the manifest until it stops, so
@@ -153,22 +154,46 @@ class ShardStore:
         """Stable hash of a manifest mapping."""
         return hashlib.sha256(json.dumps(manifest, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
-    def prepare(self, manifest: Mapping[str, Any]) -> int:
+    def prepare(self, manifest: Mapping[str, Any], overwrite: bool = False) -> int:
         """Make the folder hold only shards of ``manifest``; return how many are finished.
 
-        A missing or different manifest removes any existing shards first.
+        Parameters
+        ----------
+        manifest : mapping
+            What the shards depend on.
+        overwrite : bool
+            ``shards.overwrite``: discard finished shards of another configuration.
+
+        Raises
+        ------
+        DataError
+            The folder holds finished shards of another configuration (or of an unknown
+            one) and ``overwrite`` is false; nothing is deleted.
         """
         wanted = {"fingerprint": self.fingerprint(manifest), **manifest}
         path = self.meta_dir / MANIFEST
+        stale = None
         if path.exists():
             try:
                 old = json.loads(path.read_text())
             except (OSError, json.JSONDecodeError):
                 old = {}
             if old.get("fingerprint") != wanted["fingerprint"]:
-                log.warning("%s: configuration changed since these shards were written; starting over", self.folder)
-                self.clear()
+                stale = sorted(k for k in set(old) | set(manifest) if k != "fingerprint" and
+                               json.dumps(old.get(k), sort_keys=True, default=str)
+                               != json.dumps(manifest.get(k), sort_keys=True, default=str)) or ["the manifest"]
         elif self.steps_dir.exists() or self.meta_dir.exists():
+            stale = ["no manifest"]
+        if stale is not None:
+            n = len(self.finished())
+            if n and not overwrite:
+                raise DataError(
+                    f"{self.folder}: holds {n} finished shard(s) of another configuration (differs in: "
+                    f"{', '.join(stale)}); they are kept. Go back to that configuration to resume them, or rerun "
+                    "with shards.overwrite=true to discard them and start over")
+            if n:
+                log.warning("%s: discarding %d finished shard(s) of another configuration (shards.overwrite)",
+                            self.folder, n)
             self.clear()
         self.meta_dir.mkdir(parents=True, exist_ok=True)
         self.steps_dir.mkdir(parents=True, exist_ok=True)

@@ -192,7 +192,7 @@ def solve_ceiling_shard(index: int, problem: OcpProblem, settings: dict, box: Wi
 
 def solve_ceiling(spec: CeilingSpec, store: ShardStore, client: Any | None = None,
                   on_shard: Callable[[int, pd.DataFrame], None] | None = None,
-                  max_shards: int | None = None) -> tuple[pd.DataFrame, dict[str, Any]]:
+                  max_shards: int | None = None, overwrite: bool = False) -> tuple[pd.DataFrame, dict[str, Any]]:
     """Solve every unfinished shard of ``spec`` into ``store`` and return all verdicts.
 
     Parameters
@@ -205,6 +205,8 @@ def solve_ceiling(spec: CeilingSpec, store: ShardStore, client: Any | None = Non
         ``on_shard(index, meta)`` after each shard is written.
     max_shards : int, optional
         Stop after this many shards (an interrupted run, in tests).
+    overwrite : bool
+        ``shards.overwrite``: discard finished shards of another configuration.
 
     Returns
     -------
@@ -214,14 +216,14 @@ def solve_ceiling(spec: CeilingSpec, store: ShardStore, client: Any | None = Non
         ``shards``, ``shards_resumed``, ``solved_this_run``, ``solve_wall_s``.
     """
     with store.writer(spec.manifest()):
-        return _solve_locked(spec, store, client, on_shard, max_shards)
+        return _solve_locked(spec, store, client, on_shard, max_shards, overwrite)
 
 
 def _solve_locked(spec: CeilingSpec, store: ShardStore, client: Any | None,
                   on_shard: Callable[[int, pd.DataFrame], None] | None,
-                  max_shards: int | None) -> tuple[pd.DataFrame, dict[str, Any]]:
+                  max_shards: int | None, overwrite: bool) -> tuple[pd.DataFrame, dict[str, Any]]:
     n = len(spec.states)
-    store.prepare(spec.manifest())
+    store.prepare(spec.manifest(), overwrite)
     if n == 0:
         return pd.DataFrame(), {"shards": 0, "shards_resumed": 0, "solved_this_run": 0, "solve_wall_s": 0.0}
     ranges = shard_ranges(n, spec.shard_size)

@@ -177,6 +177,7 @@ def generate_set(
     progress: bool = True,
     on_shard: Callable[[int, pd.DataFrame], None] | None = None,
     max_shards: int | None = None,
+    overwrite: bool = False,
 ) -> GenerateReport:
     """Solve every unfinished shard of ``spec`` and write it to ``store``.
 
@@ -192,6 +193,8 @@ def generate_set(
         Called as ``on_shard(index, meta)`` after each shard is written.
     max_shards : int, optional
         Stop after writing this many shards (simulates an interrupted run in tests).
+    overwrite : bool
+        ``shards.overwrite``: discard finished shards of another configuration.
 
     Returns
     -------
@@ -200,18 +203,20 @@ def generate_set(
     Raises
     ------
     DataError
-        Another process is writing the same set folder (:meth:`ShardStore.writer`).
+        Another process is writing the same set folder (:meth:`ShardStore.writer`), or
+        it holds finished shards of another configuration and ``overwrite`` is false.
     """
     with store.writer(spec.manifest()):
-        return _generate_locked(spec, store, client, progress, on_shard, max_shards)
+        return _generate_locked(spec, store, client, progress, on_shard, max_shards, overwrite)
 
 
 def _generate_locked(spec: GenerateSpec, store: ShardStore, client: Any | None, progress: bool,
-                     on_shard: Callable[[int, pd.DataFrame], None] | None, max_shards: int | None) -> GenerateReport:
+                     on_shard: Callable[[int, pd.DataFrame], None] | None, max_shards: int | None,
+                     overwrite: bool) -> GenerateReport:
     from tqdm.auto import tqdm
 
     ranges = shard_ranges(spec.n, spec.shard_size)
-    store.prepare(spec.manifest())
+    store.prepare(spec.manifest(), overwrite)
     store.repair(ranges)
     done = store.finished()
     todo = [i for i in range(len(ranges)) if i not in done]

@@ -40,7 +40,7 @@ def run(ctx: StageContext) -> dict[str, Any]:
     os.environ.setdefault("RWIP_TQDM_DISABLE", "1")
     with dask_client(cfg.parallel) as client:
         meta, run_info = solve_ceiling(spec, store, client, on_shard=lambda i, m: ctx.tracker.log_metrics(
-            {"shard_achievable": int(m["achievable"].sum())}, step=i))
+            {"shard_achievable": int(m["achievable"].sum())}, step=i), overwrite=cfg.shards.overwrite)
     metrics = {**ceiling_metrics(meta), **run_info}
     log.info("ceiling: %s of %s states achievable (%s infeasible, %s undecided), solve time median %.3f s",
              metrics.get("achievable"), metrics["n"], metrics.get("infeasible"), metrics.get("undecided"),

@@ -67,7 +67,7 @@ def run(ctx: StageContext) -> dict[str, Any]:
     with dask_client(cfg.parallel) as client:
         # RWIP_TQDM_DISABLE=1 (CI, the integration test) keeps logs free of bars.
         progress = os.environ.get("RWIP_TQDM_DISABLE", "0").lower() not in ("1", "true", "yes")
-        report = generate_set(spec, store, client, progress=progress,
+        report = generate_set(spec, store, client, progress=progress, overwrite=cfg.shards.overwrite,
                               on_shard=lambda i, meta: ctx.tracker.log_metrics(
                                   {"shard_solved": int(meta["success"].sum()),
                                    "shard_solve_time_median_s": float(meta["solve_time"].median())}, step=i))
