@@ -54,6 +54,16 @@ MANIFEST = "manifest.json"
 LOCK = ".writer.lock"
 
 
+def _differences(stored: Mapping[str, Any], wanted: Mapping[str, Any]) -> list[str]:
+    """Top-level manifest keys whose values differ (``["the manifest"]`` if none do)."""
+    def text(v: Any) -> str:
+        return json.dumps(v, sort_keys=True, default=str)
+
+    keys = sorted(k for k in set(stored) | set(wanted)
+                  if k != "fingerprint" and text(stored.get(k)) != text(wanted.get(k)))
+    return keys or ["the manifest"]
+
+
 def _alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)
@@ -142,11 +152,8 @@ class ShardStore:
         """
         stored = self.manifest()
         if stored.get("fingerprint") != self.fingerprint(manifest):
-            differ = sorted(k for k in set(stored) | set(manifest) if k != "fingerprint"
-                            and json.dumps(stored.get(k), sort_keys=True, default=str)
-                            != json.dumps(manifest.get(k), sort_keys=True, default=str))
             raise DataError(f"{self.folder}: written for another configuration (differs in: "
-                            f"{', '.join(differ) or 'fingerprint'}); rerun {what} with this configuration")
+                            f"{', '.join(_differences(stored, manifest))}); rerun {what} with this configuration")
 
     # ---------------------------------------------------------------- manifest
     @staticmethod
@@ -179,9 +186,7 @@ class ShardStore:
             except (OSError, json.JSONDecodeError):
                 old = {}
             if old.get("fingerprint") != wanted["fingerprint"]:
-                stale = sorted(k for k in set(old) | set(manifest) if k != "fingerprint" and
-                               json.dumps(old.get(k), sort_keys=True, default=str)
-                               != json.dumps(manifest.get(k), sort_keys=True, default=str)) or ["the manifest"]
+                stale = _differences(old, manifest)
         elif self.steps_dir.exists() or self.meta_dir.exists():
             stale = ["no manifest"]
         if stale is not None:
