@@ -35,7 +35,7 @@ from rwip.policies.networks import network_from_config
 
 
 def _problem(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """Thesis-range initial states (§4.2.1) and changed-parameter plants (DESIGN §4.6)."""
+    """Thesis-range initial states (§4.2.1) and changed-parameter plants (docs/errata.md E6)."""
     rng = np.random.default_rng(seed)
     x0 = np.column_stack([rng.uniform(-np.pi / 4, np.pi / 4, (n, 2)), rng.uniform(-5, 5, (n, 2)),
                           rng.uniform(-300, 300, (n, 2))])

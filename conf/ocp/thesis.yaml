@@ -1,4 +1,4 @@
-# Thesis OCP (§4.2.1, DESIGN.md §4.6).
+# Thesis OCP (§4.2.1; docs/ocp.md).
 horizon: 4.0        # s
 dt: 0.01            # s, RK4 interval
 rk4_substeps: 1

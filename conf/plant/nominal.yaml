@@ -1,4 +1,4 @@
-# Nominal plant: thesis Table 4.1 with the errata of DESIGN.md §4.
+# Nominal plant: thesis Table 4.1 with rwip's errata (docs/errata.md).
 # source: "identified" makes downstream stages use data/identify/plant.yaml (the
 # identify stage's output) as the nominal plant; "config" uses `params` below.
 source: identified
@@ -15,7 +15,7 @@ params:
   b_w1: 1.11e-4      # N m s/rad, wheel 1
   b_w2: 0.94e-4      # N m s/rad, wheel 2
   K: 0.130           # N m/A, motor torque constant
-  I_w: 7.53e-4       # kg m², wheel spin inertia (Table 4.1's 0.753e-4 is a typo, DESIGN §4.1)
+  I_w: 7.53e-4       # kg m², wheel spin inertia (Table 4.1's 0.753e-4 is a typo, docs/errata.md E1)
   I_wt: 3.95e-4      # kg m², wheel transverse inertia
   I_rotor: 1.81e-5   # kg m², motor rotor (EC 45, 181 g cm²)
   alpha: 1.5707963267948966  # rad, angle between the wheel axes

@@ -26,7 +26,7 @@ twin:
     b2: 0.125
     b_w1: 1.2e-4
     b_w2: 0.9e-4
-    theta1_0: 0.004         # rad, spring rest offsets (DESIGN §4.7)
+    theta1_0: 0.004         # rad, spring rest offsets (docs/errata.md E7)
     theta2_0: -0.007
   gyro_noise: 0.01          # rad/s rms
   gyro_bias: [0.02, -0.015] # rad/s (body x, body y), unknown to the estimator

@@ -1,4 +1,4 @@
-"""The Dask client, in one place (DESIGN.md §6).
+"""The Dask client, in one place (docs/ocp.md, "Scale-out").
 
 Default (``parallel.scheduler: null``): a ``LocalCluster`` of worker *processes*, one
 per core (``parallel.n_workers`` to choose), ``threads_per_worker`` threads each

@@ -46,7 +46,7 @@ def initial_states(rng: np.random.Generator, n: int, scale: float = 1.0) -> np.n
 
 
 def perturbed_params(rng: np.random.Generator, n: int, base: PlantParams | None = None) -> np.ndarray:
-    """(n, N_PARAMS) changed-parameter plants of the thesis's ranges (DESIGN §4.6)."""
+    """(n, N_PARAMS) changed-parameter plants of the thesis's ranges (docs/errata.md E6)."""
     base = base or PlantParams()
     return np.stack([
         base.perturbed(rng.uniform(0, 0.3), rng.uniform(0.8, 1.0), rng.uniform(0.8, 1.2), 0.31).to_vector()

@@ -229,7 +229,7 @@ def test_report_has_all_six_tables_with_numbers_and_figures(project, tmp_path):
     assert "Not drawn" in text and "Fig 4-3" in text  # the figures the fake evaluation did not draw
     # Methods come from the configuration.
     assert f"{cfg.evaluate.success.theta_max:g} rad" in text and "J = dt" in text
-    assert "Wheel inertia (DESIGN §4.1)" in text and f"{cfg.plant.params.I_w:g}" in text
+    assert "Wheel inertia (erratum E1)" in text and f"{cfg.plant.params.I_w:g}" in text
 
 
 def test_thesis_columns_come_from_the_thesis_values_file(project, tmp_path):

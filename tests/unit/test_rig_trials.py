@@ -32,7 +32,7 @@ def setup():
 
 
 def test_300g_with_rest_offsets_settles_off_zero(setup):
-    """DESIGN §4.7: the nominal controller (LQR on the nominal plant, which knows neither
+    """docs/errata.md E7: the nominal controller (LQR on the nominal plant, which knows neither
     the rest offsets nor the weights) brings the wheels to rest and so lets the pendulum
     settle where springs and gravity balance: θ = kθ0 / (k − m g l) for small angles,
     which grows with the added mass until it leaves the success band."""

@@ -20,7 +20,7 @@ applied in this order (each counted on what the previous ones kept, and also alo
     is a local optimum or a near-failure that the previous rules did not catch).
 
 Measured kept fractions are in ``docs/ocp.md``; in our runs the final-state rule does
-almost all of the rejecting (DESIGN.md notes that no sampled state was infeasible).
+almost all of the rejecting (while planning, no sampled state was found infeasible).
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@ Files (all Parquet, written atomically)::
 The test set is ``filter.test_size`` clean trajectories drawn without replacement by
 ``numpy.random.default_rng(filter.seed)`` from the sorted clean ids; the rest train.
 Clean trajectories only, so every test initial state has an OCP optimum to compare
-against (DESIGN.md §4.6).
+against (docs/errata.md E6).
 """
 
 from __future__ import annotations

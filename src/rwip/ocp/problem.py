@@ -14,7 +14,7 @@ plant's own discrete Riccati solution (a third solver parameter).
 policy), ``F`` is :meth:`rwip.plant.Plant.casadi_rk4` and ``p`` the plant parameter
 vector (a second solver parameter), so one solver serves every plant.
 
-Thesis erratum (DESIGN.md §4.3): eq 4.4 integrates ``l(x, u)``; the constraint is of
+Thesis erratum (docs/errata.md E3): eq 4.4 integrates ``l(x, u)``; the constraint is of
 course the dynamics ``f(x, u)``.
 """
 

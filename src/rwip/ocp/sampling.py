@@ -11,7 +11,7 @@ whether the run was interrupted or not.
   uniformly in their ranges and use
   ``PlantParams.perturbed(mass_frac, spring_scale, friction_scale, holder_height)``:
   the added mass sits at the mass holder, so m_p, l_p and I_p move together
-  (DESIGN.md §4.5; the thesis's "mass attached at the centre of mass").
+  (docs/errata.md E5; the thesis's "mass attached at the centre of mass").
 """
 
 from __future__ import annotations

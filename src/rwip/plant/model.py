@@ -1,13 +1,13 @@
 """The equations of motion, derived once, symbolically, by Euler–Lagrange (thesis ch. 3).
 
-Conventions (``DESIGN.md`` §3): generalized coordinates ``q = [θ1, θ2, φ1, φ2]``, state
+Conventions (docs/plant.md): generalized coordinates ``q = [θ1, θ2, φ1, φ2]``, state
 ``x = [θ1, θ2, θ̇1, θ̇2, φ̇1, φ̇2]``, input ``u = [i1, i2]`` (A). Orientation
 ``R = Ry(θ1) Rx(θ2)`` (active rotations), z up, gravity along −z, q = 0 upright.
 Wheel n spins about ``a_n = Rz(±α/2) e_x`` and φ_n is its angle *relative to the
 pendulum*, so the motor torque ``K i_n`` and the wheel friction act in the wheel rows
 only and the reaction on the pendulum comes through the mass matrix.
 
-Thesis errata handled here (``DESIGN.md`` §4): eq 3.5 with ḡ = [0, 0, −9.81] is the
+Thesis errata handled here (docs/errata.md E2, E3): eq 3.5 with ḡ = [0, 0, −9.81] is the
 potential of a hanging pendulum — we take ``V = m g z_com``, so gravity destabilises
 the upright; eq 3.2 prints the passive rotation; eq 3.9 applies friction to angles and
 the motor torque to the link rows — here friction acts on velocities and the torque

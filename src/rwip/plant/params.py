@@ -1,7 +1,7 @@
 """Typed, immutable plant parameters and their physically consistent perturbations.
 
 The nominal values are Table 4.1 of the thesis with the errata decided in
-``DESIGN.md`` §4:
+docs/errata.md (E1, E4, E5):
 
 * wheel spin inertia 7.53e-4 kg m² (Table 4.1's 0.753e-4 is a factor-10 typo) and
   transverse inertia 3.95e-4 kg m²; the motor rotor (181 g cm², §2.3) spins with the

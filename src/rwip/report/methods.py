@@ -4,7 +4,7 @@ Every number here comes from the validated configuration (or, in the errata, fro
 thesis values file): the success criterion (``evaluate.success``), the cost
 (:mod:`rwip.ocp.cost`'s definition with ``ocp.Q``, ``ocp.R``, ``ocp.dt``), the OCP and
 sampling settings, the filter rules, the evaluation and the rig trials. The errata of
-DESIGN.md §4 that explain differences from the thesis are prose templates
+docs/errata.md that explain differences from the thesis are prose templates
 (:data:`ERRATA`) whose values are filled in from the same sources.
 """
 
@@ -19,18 +19,18 @@ from rwip.config.schema import RwipConfig
 from rwip.report.published import Published
 from rwip.rig.config import rig_config
 
-#: DESIGN.md §4, as the report states it: ``(title, template)``; ``{…}`` fields are
+#: docs/errata.md, as the report states it: ``(title, template)``; ``{…}`` fields are
 #: filled by :func:`errata_text` from the configuration and the thesis values, so no
 #: number is typed here.
 ERRATA: tuple[tuple[str, str], ...] = (
-    ("Wheel inertia (DESIGN §4.1)",
+    ("Wheel inertia (erratum E1)",
      "Table 4.1 prints the wheels' spin inertia as {I_w_thesis:g} kg m², a factor-ten typo: the steel, "
      "rim-weighted wheel described in §2.2 has a spin inertia between that of a disk and a ring of its mass "
      "and radius, and the lab's simulator of the same rig uses ten times the printed value. rwip uses "
      "{I_w:g} kg m² (spin), {I_wt:g} kg m² (transverse) and the motor rotor's {I_rotor:g} kg m²; with the "
      "printed value the wheels would reach their speed limit within tens of milliseconds of full current. "
      "This is the one Table 4.1 row expected to differ by a factor of about {I_w_ratio:.0f}."),
-    ("Gravity sign (DESIGN §4.2)",
+    ("Gravity sign (erratum E2)",
      "Eq 3.5 with gravity along −z gives the potential of a hanging pendulum; the rig is inverted, so "
      "gravity destabilises and the springs restore. With the nominal parameters the springs outweigh "
      "gravity on both axes (k1 = {k1:g}, k2 = {k2:g} N m/rad against m_p g l_p = {mgl:.3g} N m): the plant is "
@@ -38,25 +38,27 @@ ERRATA: tuple[tuple[str, str], ...] = (
      "springs {spring_min:+.0f} %) the weaker axis has k2 = {k2_min:.3g} N m/rad against about "
      "{mgl_max:.3g} N m, so θ2 can become open-loop unstable: this is why a network trained on the nominal "
      "plant fails on changed parameters (Tables 4.2-4.4)."),
-    ("Equations 3.2, 3.9 and 4.4 (DESIGN §4.3)",
+    ("Equations 3.2, 3.9 and 4.4 (erratum E3)",
      "Eq 3.2 prints the passive rotation (sine signs transposed); rwip uses the active rotation "
      "R = Ry(θ1)·Rx(θ2). Eq 3.9 has typos: friction acts on velocities (b1 θ̇1, b2 θ̇2, b_w2 φ̇2 in the last "
      "row), and with wheel angles relative to the pendulum the motor torque enters the wheel rows only, "
      "its reaction on the pendulum coming through the mass matrix. Eq 4.4 integrates f(x, u), not l(x, u). "
      "The dynamics are derived once, symbolically, and every stage uses that one derivation."),
-    ("Axis labels of Table 4.1 (DESIGN §4.4)",
+    ("Axis labels of Table 4.1 (erratum E4)",
      "Table 4.1 labels k1 and b1 'around x' while §3.1 puts θ1 about y; rwip pairs k1, b1 with θ1 and k2, b2 "
      "with θ2, as the lab's code does."),
-    ("Changed parameters stay a physical body (DESIGN §4.5)",
+    ("Changed parameters stay a physical body (erratum E5)",
      "Added mass sits at the mass holder, {holder:g} m above the joint: m_p, l_p and I_p change together "
      "(parallel-axis term), in the OCP data, the evaluation and the twin alike. Scaling m_p alone would leave "
      "an inertia no rigid body has."),
-    ("Test sets (DESIGN §4.6)",
-     "The thesis tests on {thesis_test} trajectories per set without saying how they were chosen; rwip's test "
-     "sets are "
-     "{test_size} held-out clean OCP trajectories per set, so every test initial state has an OCP optimum to "
-     "compare against and J/J_OCP is defined for every run."),
-    ("Rig failures with added mass (DESIGN §4.7)",
+    ("Test sets (erratum E6)",
+     "The thesis tests on {thesis_test} trajectories per set, headed 'random initial conditions', without "
+     "saying whether they were filtered. rwip reports both readings: the headline is the robustness "
+     "benchmark's random protocol ({random_n} states per set from the sampling box, none filtered, with the "
+     "achievable ceiling beside every rate); for continuity the evaluate stage keeps {test_size} held-out "
+     "clean OCP trajectories per set, where every state has an optimum to compare against (J/J_OCP). That "
+     "filter keeps mostly stiff, easy plants, so it cannot tell a robust controller from a nominal one."),
+    ("Rig failures with added mass (erratum E7)",
      "The thesis's rig runs with 300 g 'converge on an angle deviated from zero': a spring rest offset plus a "
      "heavier load needs a constant wheel torque, the wheels run into their speed limit, and the pendulum "
      "settles off zero. The digital twin has rest offsets (θ1₀ = {theta1_0:g}, θ2₀ = {theta2_0:g} rad), the "
@@ -113,6 +115,7 @@ def errata_values(cfg: RwipConfig, pub: Published) -> dict[str, Any]:
         # The added mass sits at the holder height, so m g l grows with the mass's moment.
         "mgl_max": p.g * (p.m_p * p.l_p + pert.mass_frac[1] * p.m_p * cfg.plant.mass_holder_height),
         "holder": cfg.plant.mass_holder_height, "test_size": cfg.filter.test_size,
+        "random_n": cfg.robustness.random.n,
         "thesis_test": pub.data_counts()[1],
         "theta1_0": truth.theta1_0 if truth.theta1_0 is not None else p.theta1_0,
         "theta2_0": truth.theta2_0 if truth.theta2_0 is not None else p.theta2_0,

@@ -11,7 +11,7 @@ table_4_1:   # nominal system parameters (value, unit)
   b_w2: [0.94e-4, N m s/rad]
   K: [0.130, N m/A]
   I_p: [0.19, kg m²]
-  I_w: [0.753e-4, kg m²]     # a factor-10 typo (DESIGN.md §4.1); rwip uses 7.53e-4
+  I_w: [0.753e-4, kg m²]     # a factor-10 typo (docs/errata.md E1); rwip uses 7.53e-4
 table_4_2:   # FNN nominal NN: failures out of 100 (two runs printed)
   n: 100
   failures:

@@ -18,7 +18,7 @@ Fits:
   carry the perturbed parameter sets (per-row parameters of ``Plant.step``).
 * b_w1, b_w2 from the exponential spin-down, eq 4.1–4.2: ``ω(t) = ω0 exp(−b t / I_n)``
   fitted to the wheel-encoder speeds after the pulse, with the spin inertia
-  ``I_n = I_w + I_rotor`` (the rotor turns with the wheel; DESIGN §4.1).
+  ``I_n = I_w + I_rotor`` (the rotor turns with the wheel; docs/errata.md E1).
 
 Gyro signals are not used: the encoders are exact up to quantisation, the gyros
 carry noise and bias.
@@ -399,7 +399,7 @@ def identify(records: dict[str, EpisodeLog], base: PlantParams, min_speed: float
     The fitted spring rest offsets are reported but not written into the nominal
     plant: the nominal model (and the OCP data built on it) keeps the config's offsets
     (zero), as the thesis's model does; the twin's offsets are what the trials with
-    added mass then show (DESIGN §4.7).
+    added mass then show (docs/errata.md E7).
     """
     missing = [n for n in (*FREE_RECORDS, *SPIN_RECORDS) if n not in records]
     if missing:
