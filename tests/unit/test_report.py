@@ -212,7 +212,8 @@ def test_report_has_all_six_tables_with_numbers_and_figures(project, tmp_path):
     assert re.search(r"^## (.+)$", text, re.M).group(1).startswith("Robustness")
     t44r = result.built["4.4_random"].table.frame
     assert {"free", "lqr", "lqr_true"} <= set(t44r["policy"])
-    assert set(t44r.loc[t44r["policy"] == "lqr", "thesis successes"]) == {478, 233}
+    thesis = load_published().table_4_4()[1]["nominal_nn"]  # lqr stands in for the nominal NN here
+    assert set(t44r.loc[t44r["policy"] == "lqr", "thesis successes"]) == set(thesis.values())
     # Baselines are extra rows of Tables 4.2-4.4 (and lqr of 4.5).
     t44 = result.built["4.4"].table.frame
     assert {"free", "lqr", "ocp_replay"} <= set(t44["policy"]) and "baseline" in set(t44["role"])

@@ -173,7 +173,6 @@ def test_the_ceiling_bounds_every_policy_from_above_on_the_same_states(nominal, 
     paths = Paths(tmp_path, tmp_path)
     factory = PolicyFactory(cfg, paths, nominal=nominal)
     results, _ = run_policies(cfg, groups, factory, RolloutSettings.from_config(cfg), Plant())
-    # A sign-flipped oracle too: it must never count above the ceiling either.
     results = attach_ceiling(results, meta)
     solved = results[results["ceiling_solved"]]
     assert len(solved) == len(meta) * 3
