@@ -202,9 +202,22 @@ stages:
       - src/rwip/parallel.py
       - src/rwip/stages/ceiling.py
     # Not `parallel`: the verdicts do not depend on the worker count.
+    # `ocp` but ocp.terminal, which changes the cost, not what is feasible.
     params:
       - plant
-      - ocp
+      - ocp.horizon
+      - ocp.dt
+      - ocp.rk4_substeps
+      - ocp.Q
+      - ocp.R
+      - ocp.u_max
+      - ocp.phidot_max
+      - ocp.solver
+      - ocp.tol
+      - ocp.max_iter
+      - ocp.compile
+      - ocp.guess
+      - ocp.fallback
       - sampling.theta_max
       - sampling.thetadot_max
       - sampling.phidot_max

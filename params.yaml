@@ -34,7 +34,7 @@ ocp:
   horizon: 4.0
   dt: 0.01
   rk4_substeps: 1
-  terminal: none
+  terminal: lqr
   Q:
   - 50000.0
   - 50000.0

@@ -2,7 +2,7 @@
 # (DVC's Hydra composition); never edit params.yaml by hand.
 defaults:
   - plant: nominal
-  - ocp: thesis
+  - ocp: stabilising
   - sampling: thesis
   - filter: thesis
   - model: thesis

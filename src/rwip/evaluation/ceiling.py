@@ -37,6 +37,7 @@ atomic Parquet, resumable) and spread over Dask (:func:`rwip.parallel.map_tasks`
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from dataclasses import dataclass
@@ -122,8 +123,8 @@ class CeilingSpec:
 
 
 def ceiling_spec(cfg: Any, groups: list[StateGroup]) -> CeilingSpec:
-    """The :class:`CeilingSpec` of a validated configuration (``robustness.ceiling``, ``ocp``,
-    ``evaluate.success``) for the protocol ``groups``."""
+    """The :class:`CeilingSpec` of a validated configuration (``robustness.ceiling``, ``ocp``
+    but ``ocp.terminal``, ``evaluate.success``) for the protocol ``groups``."""
     c = cfg.robustness.ceiling
     crit = cfg.evaluate.success
     ocp = cfg.ocp
@@ -133,7 +134,10 @@ def ceiling_spec(cfg: Any, groups: list[StateGroup]) -> CeilingSpec:
         raise ConfigError("config error: ocp.solver: the ceiling needs ipopt_gn or ipopt_exact (opti_naive, the "
                           "benchmark baseline, takes no window box)")
     return CeilingSpec(
-        states=select_states(groups, c.random_n, c.map_n), problem=OcpProblem.from_config(ocp), solver=settings,
+        # Feasibility does not depend on the cost's terminal weight: the ceiling is a property
+        # of the plant, the bounds and the criterion, the same whichever expert made the data.
+        states=select_states(groups, c.random_n, c.map_n),
+        problem=dataclasses.replace(OcpProblem.from_config(ocp), terminal="none"), solver=settings,
         box=WindowBox(crit.window, crit.theta_max, crit.thetadot_max, tighten=c.tighten,
                       key="robustness.ceiling"),
         criterion=crit.model_dump(), shard_size=c.shard_size)

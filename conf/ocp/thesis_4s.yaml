@@ -1,4 +1,5 @@
-# Thesis OCP (§4.2.1; docs/ocp.md).
+# The thesis's exact OCP (§4.2.1; docs/ocp.md): 4 s, no terminal cost. `ocp=thesis_4s`
+# reproduces the thesis's data; the default `ocp=stabilising` adds the terminal weight.
 horizon: 4.0        # s
 dt: 0.01            # s, RK4 interval
 rk4_substeps: 1
