@@ -116,11 +116,17 @@ stages:
         - src/rwip/policies/exported.py
         - src/rwip/data/windows.py
         - src/rwip/stages/train.py
-        # the closed-loop checks of train.select.by=closed_loop
+        # the closed-loop checks of train.select.by=closed_loop, and the aggregation
+        # rounds' rollouts and expert labels (train.aggregate)
         - src/rwip/evaluation/rollout.py
         - src/rwip/evaluation/success.py
         - src/rwip/plant
-        - src/rwip/ocp/cost.py
+        - src/rwip/ocp
+        - src/rwip/policies/mpc.py
+        - src/rwip/policies/base.py
+        - src/rwip/casadi_build.py
+        - src/rwip/data/shards.py
+        - src/rwip/parallel.py
       params:
         - model.${item.arch}
         - train.optimizer
@@ -133,13 +139,13 @@ stages:
         - train.num_threads
         - train.drop_final
         - train.select
+        - train.aggregate
         - train.jobs.${key}
-        - plant.i_max
-        - plant.wheel_speed_max
-        - ocp.dt
-        - ocp.rk4_substeps
-        - ocp.Q
-        - ocp.R
+        - plant
+        - ocp
+        - sampling.theta_max
+        - sampling.thetadot_max
+        - sampling.phidot_max
         - evaluate.success
       outs:
         - models/${key}/weights.pt
@@ -149,6 +155,8 @@ stages:
         - models/${key}/scaling.json
         - models/${key}/config.yaml
         - models/${key}/checkpoint.pt: {persist: true}
+        # the closed-loop aggregation rounds (rounds.json; round-<k>/ shards when the job aggregates)
+        - data/aggregate/${key}: {persist: true}
       metrics:
         - models/${key}/metrics.json: {cache: false}
       plots:

@@ -130,19 +130,44 @@ train:
     every: 1
     n_traj: 0
     patience: 25
+  aggregate:
+    rounds: 2
+    rollouts: 200
+    label_every: 20
+    epochs: 10
+    shard_size: 25
+    seed: 7
+    plants:
+      mass_frac:
+      - 0.0
+      - 0.3
+      spring_scale:
+      - 0.8
+      - 1.0
+      friction_scale:
+      - 0.8
+      - 1.2
+      rest_offset:
+      - 0.0
+      - 0.0
+      sensor_noise: 0.0
+      delay_steps: 0
   jobs:
     fnn_nominal:
       arch: fnn
       nominal: 4800
       perturbed: 0
+      aggregate: false
     rnn_nominal:
       arch: rnn
       nominal: 4800
       perturbed: 0
+      aggregate: false
     lstm_robust:
       arch: lstm
       nominal: 2000
       perturbed: 7000
+      aggregate: true
 evaluate:
   policies:
   - free

@@ -10,6 +10,7 @@ filter:
   test_size: 20
 train:
   epochs: 3
+  aggregate: {rounds: 1, rollouts: 10, epochs: 2, shard_size: 5}
   jobs:
     fnn_nominal: {nominal: 40}
     rnn_nominal: {nominal: 40}

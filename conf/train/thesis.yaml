@@ -18,7 +18,22 @@ select:                 # which epoch becomes the model (rwip.training.selection
   every: 1              # epochs between closed-loop checks
   n_traj: 0             # validation trajectories per check (0: all of them)
   patience: 25          # stop after 25 epochs without a better checkpoint (0: run every epoch)
+aggregate:               # closed-loop data aggregation (DAgger) of the jobs with `aggregate: true`
+                         # (rwip.training.aggregate; docs/training.md, "Closed-loop data aggregation")
+  rounds: 2              # each: roll the network out, label the visited states with the expert, fine-tune
+  rollouts: 200          # closed-loop rollouts per round, random states, plants from `plants`
+  label_every: 20        # control steps between expert labels along a rollout (0.2 s; ~0.1 s a label)
+  epochs: 10             # fine-tuning epochs per round, kept by train.select like the first fit
+  shard_size: 25         # rollouts per Parquet shard / Dask task
+  seed: 7
+  plants:                # domain randomisation of the rollouts (independent of robustness.*)
+    mass_frac: ${sampling.perturbation.mass_frac}
+    spring_scale: ${sampling.perturbation.spring_scale}
+    friction_scale: ${sampling.perturbation.friction_scale}
+    rest_offset: [0.0, 0.0]   # rad, theta1_0 and theta2_0 each uniform in it (the twin's: 0.004, -0.007)
+    sensor_noise: 0.0         # rad/s rms on the measured rates (the twin's gyro: 0.01)
+    delay_steps: 0            # 1: the current acts one control period late, as on the twin
 jobs:
-  fnn_nominal: {arch: fnn, nominal: 4800, perturbed: 0}
-  rnn_nominal: {arch: rnn, nominal: 4800, perturbed: 0}
-  lstm_robust: {arch: lstm, nominal: 2000, perturbed: 7000}
+  fnn_nominal: {arch: fnn, nominal: 4800, perturbed: 0, aggregate: false}
+  rnn_nominal: {arch: rnn, nominal: 4800, perturbed: 0, aggregate: false}
+  lstm_robust: {arch: lstm, nominal: 2000, perturbed: 7000, aggregate: true}

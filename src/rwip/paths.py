@@ -67,6 +67,10 @@ class Paths:
         """Filtered trajectories and the train/test split (``data/clean/<set>``)."""
         return self._pick(write) / "data" / "clean" / set_name
 
+    def aggregate(self, job: str, write: bool = False) -> Path:
+        """Closed-loop aggregation data of one training job (``data/aggregate/<job>``)."""
+        return self._pick(write) / "data" / "aggregate" / job
+
     def model(self, name: str, write: bool = False) -> Path:
         """A trained model (``models/<name>``)."""
         return self._pick(write) / "models" / name

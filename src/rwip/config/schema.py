@@ -196,6 +196,7 @@ class TrainJob(_Section):
     arch: Literal["fnn", "rnn", "lstm"]
     nominal: int = Field(ge=0, description="first n trajectories of data/clean/nominal/train.parquet")
     perturbed: int = Field(ge=0, description="first n trajectories of data/clean/perturbed/train.parquet")
+    aggregate: bool = Field(description="closed-loop data aggregation (train.aggregate) after the first fit")
 
     @model_validator(mode="after")
     def _enough(self) -> "TrainJob":
@@ -215,6 +216,38 @@ class SelectSection(_Section):
     patience: int = Field(ge=0, description="stop after this many epochs without a better checkpoint; 0: never")
 
 
+class AggregatePlants(_Section):
+    """Domain randomisation: the plants (and sensing) of the aggregation rollouts."""
+
+    mass_frac: list[float]
+    spring_scale: list[float]
+    friction_scale: list[float]
+    rest_offset: list[float] = Field(description="rad, each spring rest angle uniform in it")
+    sensor_noise: float = Field(ge=0, le=1.0, description="rms of the noise added to the measured rates, rad/s")
+    delay_steps: int = Field(ge=0, le=1, description="0, or 1: the current applied one control period late")
+
+    _check = field_validator("mass_frac", "spring_scale", "friction_scale", "rest_offset")(
+        classmethod(lambda cls, v: _interval(v)))
+
+    @model_validator(mode="after")
+    def _ranges(self) -> "AggregatePlants":
+        for key in ("mass_frac", "spring_scale", "friction_scale", "rest_offset"):
+            _bounded("train.aggregate.plants", key, getattr(self, key))
+        return self
+
+
+class AggregateSection(_Section):
+    """Closed-loop data aggregation (see :mod:`rwip.training.aggregate`)."""
+
+    rounds: int = Field(ge=0, le=20, description="roll out, label, fine-tune; 0: off")
+    rollouts: int = Field(ge=1, description="closed-loop rollouts per round")
+    label_every: int = Field(ge=1, description="control steps between expert labels along a rollout")
+    epochs: int = Field(ge=1, description="fine-tuning epochs after each round")
+    shard_size: int = Field(ge=1, description="rollouts per Parquet shard (and per Dask task)")
+    seed: int = Field(ge=0)
+    plants: AggregatePlants
+
+
 class TrainSection(_Section):
     optimizer: Literal["rmsprop", "adam", "sgd"] = "rmsprop"
     lr: float = Field(gt=0, lt=1)
@@ -227,6 +260,7 @@ class TrainSection(_Section):
     drop_final: float = Field(ge=0, description="s at the end of every trajectory left out of the imitation "
                                                 "loss (the finite horizon's end arcs); 0: none")
     select: SelectSection
+    aggregate: AggregateSection
     jobs: dict[str, TrainJob] = Field(min_length=1)
 
 

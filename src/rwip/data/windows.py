@@ -131,20 +131,45 @@ class WindowSet:
     targets: torch.Tensor
     window: int
     n_steps: int
+    #: (B · N,) float32 loss weight per sample, or None: every sample weighs 1.
+    weights: torch.Tensor | None = None
 
     @classmethod
     def build(
-        cls, x: np.ndarray, u: np.ndarray, window: int, with_currents: bool, device: str | torch.device = "cpu"
+        cls, x: np.ndarray, u: np.ndarray, window: int, with_currents: bool, device: str | torch.device = "cpu",
+        weights: np.ndarray | None = None, u_inputs: np.ndarray | None = None,
     ) -> "WindowSet":
-        """From trajectories ``x (B, N + 1, 6)`` and ``u (B, N, 2)``."""
+        """From trajectories ``x (B, N + 1, 6)`` and targets ``u (B, N, 2)``.
+
+        ``weights (B, N)`` weighs each sample in the loss (closed-loop aggregation: the
+        labelled steps); ``u_inputs (B, N, 2)`` are the currents fed back as features
+        when they are not the targets (the currents a rollout applied).
+        """
         b, n = np.asarray(u).shape[:2]
         # The final state (step N) has no current to imitate: only steps 0..N-1 are kept.
-        feats = pad_front(step_features(x, u, with_currents)[:, :n], window)
+        feats = pad_front(step_features(x, u if u_inputs is None else u_inputs, with_currents)[:, :n], window)
         padded = torch.from_numpy(np.ascontiguousarray(feats.reshape(-1, feats.shape[2]))).to(device)
         targets = torch.from_numpy(np.asarray(u, dtype=np.float32).reshape(b * n, 2).copy()).to(device)
-        ws = cls(padded=padded, targets=targets, window=int(window), n_steps=int(n))
+        w = None if weights is None else torch.from_numpy(np.asarray(weights, dtype=np.float32).reshape(b * n).copy()
+                                                          ).to(device)
+        ws = cls(padded=padded, targets=targets, window=int(window), n_steps=int(n), weights=w)
         ws._offsets = torch.arange(window, device=device)
         return ws
+
+    def concat(self, other: "WindowSet") -> "WindowSet":
+        """Both sets' samples (same window and horizon); unweighted samples weigh 1."""
+        if (other.window, other.n_steps) != (self.window, self.n_steps):
+            raise ValueError(f"cannot join window sets of (W, N) {(self.window, self.n_steps)} and "
+                             f"{(other.window, other.n_steps)}")
+        ws = WindowSet(torch.cat([self.padded, other.padded]), torch.cat([self.targets, other.targets]),
+                       self.window, self.n_steps, _join_weights(self, other))
+        ws._offsets = self._offsets
+        return ws
+
+    @property
+    def total_weight(self) -> float:
+        """Sum of the sample weights (the sample count when unweighted)."""
+        return float(len(self)) if self.weights is None else float(self.weights.double().sum())
 
     def __len__(self) -> int:
         return self.targets.shape[0]
@@ -184,15 +209,32 @@ class SequenceSet:
 
     features: torch.Tensor
     targets: torch.Tensor
+    #: (B, N) float32 loss weight per step, or None: every step weighs 1.
+    weights: torch.Tensor | None = None
 
     @classmethod
     def build(cls, x: np.ndarray, u: np.ndarray, with_currents: bool,
-              device: str | torch.device = "cpu") -> "SequenceSet":
-        """From trajectories ``x (B, N + 1, 6)`` and ``u (B, N, 2)``."""
+              device: str | torch.device = "cpu", weights: np.ndarray | None = None,
+              u_inputs: np.ndarray | None = None) -> "SequenceSet":
+        """From trajectories ``x (B, N + 1, 6)`` and targets ``u (B, N, 2)``; ``weights`` and
+        ``u_inputs`` as in :meth:`WindowSet.build`."""
         n = np.asarray(u).shape[1]
-        feats = np.ascontiguousarray(step_features(x, u, with_currents)[:, :n])
+        feats = np.ascontiguousarray(step_features(x, u if u_inputs is None else u_inputs, with_currents)[:, :n])
+        w = None if weights is None else torch.from_numpy(np.asarray(weights, dtype=np.float32).copy()).to(device)
         return cls(features=torch.from_numpy(feats).to(device),
-                   targets=torch.from_numpy(np.asarray(u, dtype=np.float32).copy()).to(device))
+                   targets=torch.from_numpy(np.asarray(u, dtype=np.float32).copy()).to(device), weights=w)
+
+    def concat(self, other: "SequenceSet") -> "SequenceSet":
+        """Both sets' trajectories (same horizon); unweighted steps weigh 1."""
+        if other.n_steps != self.n_steps:
+            raise ValueError(f"cannot join sequences of {self.n_steps} and {other.n_steps} steps")
+        return SequenceSet(torch.cat([self.features, other.features]), torch.cat([self.targets, other.targets]),
+                           _join_weights(self, other))
+
+    @property
+    def total_weight(self) -> float:
+        """Sum of the step weights (the sample count when unweighted)."""
+        return float(len(self)) if self.weights is None else float(self.weights.double().sum())
 
     def __len__(self) -> int:
         """Number of samples (time steps with a target), B · N, as for :class:`WindowSet`."""
@@ -210,3 +252,10 @@ class SequenceSet:
         """Mean and standard deviation ``(F,)`` of the features over every step."""
         steps = self.features.reshape(-1, self.features.shape[2]).double()
         return steps.mean(0).cpu().numpy(), steps.std(0).cpu().numpy()
+
+
+def _join_weights(a: "WindowSet | SequenceSet", b: "WindowSet | SequenceSet") -> torch.Tensor | None:
+    if a.weights is None and b.weights is None:
+        return None
+    ones = lambda s: torch.ones(s.targets.shape[:-1], dtype=torch.float32, device=s.targets.device)  # noqa: E731
+    return torch.cat([a.weights if a.weights is not None else ones(a), b.weights if b.weights is not None else ones(b)])

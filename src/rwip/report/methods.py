@@ -147,7 +147,8 @@ def methods_text(cfg: RwipConfig) -> str:
             "(rad, rad/s) anywhere. Rig trials use the same rule on the measured states; a trial stopped by "
             "the safety layer fails.",
             "- " + cost_definition(cfg),
-            f"- **OCP**: horizon {ocp.horizon:g} s, RK4 at dt = {ocp.dt:g} s ({ocp.rk4_substeps} substep(s), "
+            f"- **OCP** ({_expert(ocp)}): horizon {ocp.horizon:g} s, RK4 at dt = {ocp.dt:g} s "
+            f"({ocp.rk4_substeps} substep(s), "
             f"N = {ocp.n_steps}), |i| ≤ {ocp.u_max:g} A, |φ̇| ≤ {ocp.phidot_max:g} rad/s; solver `{ocp.solver}` "
             f"(tol {ocp.tol:g}, at most {ocp.max_iter} iterations, {ocp.max_cpu_time:g} s), initial guess "
             f"`{ocp.guess}`. Initial states uniform in |θ| ≤ {smp.theta_max:.4g} rad, |θ̇| ≤ "
@@ -165,6 +166,7 @@ def methods_text(cfg: RwipConfig) -> str:
             f"{mdl.rnn.layers}×{mdl.rnn.hidden}, head {mdl.rnn.head}, {_memory(mdl.rnn)}; LSTM "
             f"{mdl.lstm.layers}×{mdl.lstm.hidden}, head {mdl.lstm.head}, dropout {mdl.lstm.dropout:g}, "
             f"{_memory(mdl.lstm)}.",
+            "- " + _aggregation(cfg),
             f"- **Evaluation** (`evaluate`): policies {', '.join(ev.policies + ev.extra_policies)} on the first "
             f"{ev.n_test} test trajectories of {', '.join(ev.sets)} (Tables 4.2/4.3: the first {ev.table_n}); "
             f"MPC on the first {ev.mpc.n_traj} with a {ev.mpc.horizon:g} s horizon. Roles: nominal NN = "
@@ -176,6 +178,30 @@ def methods_text(cfg: RwipConfig) -> str:
             f"`{rc.kind}` rig at {rc.rate_hz:g} Hz.",
         ]),
     ])
+
+
+def _expert(ocp: Any) -> str:
+    """Which expert made the data: the thesis's OCP or the stabilising one."""
+    if ocp.terminal == "lqr":
+        return ("the stabilising expert, `ocp.terminal: lqr`: the final state weighted by each plant's own "
+                "discrete Riccati solution; `ocp=thesis_4s` is the thesis's problem")
+    return "the thesis's exact problem, `ocp.terminal: none`, no terminal weight"
+
+
+def _aggregation(cfg: Any) -> str:
+    """The closed-loop aggregation rounds of the jobs that use them."""
+    agg = cfg.train.aggregate
+    jobs = [n for n, j in cfg.train.jobs.items() if j.aggregate]
+    if not jobs or agg.rounds == 0:
+        return "**Closed-loop aggregation** (`train.aggregate`): off."
+    pl = agg.plants
+    return (f"**Closed-loop aggregation** (`train.aggregate`, {', '.join(f'`{j}`' for j in jobs)}): "
+            f"{agg.rounds} round(s) of {agg.rollouts} rollouts of the network from random states, plants with "
+            f"mass +{100 * pl.mass_frac[0]:g}..{100 * pl.mass_frac[1]:g} %, springs ×{pl.spring_scale[0]:g}.."
+            f"{pl.spring_scale[1]:g}, friction ×{pl.friction_scale[0]:g}..{pl.friction_scale[1]:g}, rest offsets "
+            f"{pl.rest_offset[0]:g}..{pl.rest_offset[1]:g} rad, rate noise {pl.sensor_noise:g} rad/s, "
+            f"{pl.delay_steps} period(s) of actuation delay; every {agg.label_every}th visited state labelled by "
+            f"the expert (the OCP above from that state on that plant), then {agg.epochs} fine-tuning epochs.")
 
 
 __all__ = ["ERRATA", "methods_text", "errata_text", "errata_values", "cost_definition"]

@@ -30,6 +30,8 @@ from rwip.paths import Paths
 from rwip.policies.exported import save_policy
 from rwip.policies.networks import PolicyNet, network_from_config
 from rwip.tracking import Tracker, params_hash
+from rwip.parallel import dask_client
+from rwip.training.aggregate import aggregate_and_finetune, write_summary
 from rwip.training.data import load_job_data
 from rwip.training.loop import FitResult, FitSettings, fit, resolve_device
 from rwip.training.selection import CHECK_KEYS, ClosedLoopCheck
@@ -108,6 +110,7 @@ def train_job(
     train_set, val_set = data.subset(train_rows), data.subset(val_rows)
     # The checks roll out the whole horizon; only the loss leaves the final arcs out.
     check_set = val_set
+    keep = None
     if tc.drop_final > 0:
         n_steps = data.u.shape[1]
         keep = n_steps - int(round(tc.drop_final / cfg.ocp.dt))
@@ -157,6 +160,16 @@ def train_job(
 
     result: FitResult = fit(net, train_w, val_w, settings, checkpoint=out / CHECKPOINT,
                             config_hash=params_hash(identity), on_epoch=on_epoch, check=check)
+    rounds: list[dict[str, Any]] = []
+    if job.aggregate and tc.aggregate.rounds > 0:
+        net.load_state_dict(result.best_state)
+        with dask_client(cfg.parallel) as client:
+            result, rounds = aggregate_and_finetune(cfg, name, net, result, train_w, val_w, settings, check,
+                                                    identity, paths, keep, device, client, on_epoch)
+        for r in rounds:
+            tracker.log_metrics({f"aggregate_{k}": v for k, v in r.items() if k != "round"}, step=r["round"])
+    # Always written (an empty list without aggregation): the folder is a stage output.
+    write_summary(paths.aggregate(name, write=True), rounds)
     write_curve(out / CURVE_CSV, result.history)
 
     net.load_state_dict(result.best_state)
@@ -207,4 +220,6 @@ def train_job(
         "parity_onnx": meta["parity_onnx"],
         "parity_torchscript": meta["parity_torchscript"],
         "device": result.device,
+        "aggregation_rounds": len(rounds),
+        "aggregation": {f"round_{r['round']}": r for r in rounds},
     }

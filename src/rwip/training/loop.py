@@ -72,6 +72,9 @@ class FitSettings:
     check_every: int = 1
     #: Stop after this many epochs without a better checkpoint; 0: never.
     patience: int = 0
+    #: Score the starting network with the check too, so that it competes as epoch 0
+    #: (fine-tuning: a round of aggregation keeps its start unless an epoch beats it).
+    check_initial: bool = False
 
 
 @dataclass
@@ -169,16 +172,29 @@ def evaluate_loss(net: PolicyNet, data: Data, batch: int = EVAL_BATCH) -> float:
         if isinstance(data, SequenceSet):
             rows = max(1, batch // max(1, data.n_steps))
             for start in range(0, data.n_traj, rows):
-                total += ((net(data.features[start : start + rows]) - data.targets[start : start + rows]) ** 2
-                          ).sum(dtype=torch.float64)
+                err = (net(data.features[start : start + rows]) - data.targets[start : start + rows]) ** 2
+                if data.weights is not None:
+                    err = err * data.weights[start : start + rows].unsqueeze(-1)
+                total += err.sum(dtype=torch.float64)
             net.train(was_training)
-            return float(total) / (2 * len(data))
+            return float(total) / (2 * data.total_weight)
         for start in range(0, len(data), batch):
             idx = torch.arange(start, min(start + batch, len(data)), device=data.targets.device)
             xb, yb = data.gather(idx)
-            total += ((net(xb) - yb) ** 2).sum(dtype=torch.float64)
+            err = (net(xb) - yb) ** 2
+            if data.weights is not None:
+                err = err * data.weights[idx].unsqueeze(-1)
+            total += err.sum(dtype=torch.float64)
     net.train(was_training)
-    return float(total) / (2 * len(data))
+    return float(total) / (2 * data.total_weight)
+
+
+def _loss(u: torch.Tensor, y: torch.Tensor, w: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | int]:
+    """Mean squared error of a batch and its weight (sample count, or the summed weights)."""
+    if w is None:
+        return torch.mean((u - y) ** 2), u.numel() // 2
+    total = w.sum()
+    return (w.unsqueeze(-1) * (u - y) ** 2).sum() / (2 * total.clamp_min(1e-12)), total
 
 
 def _save(path: Path, state: dict[str, Any]) -> None:
@@ -212,11 +228,11 @@ def _window_epoch(net: PolicyNet, train: WindowSet, opt: torch.optim.Optimizer, 
     for i in range(math.ceil(n / settings.batch_size)):
         idx = perm[i * settings.batch_size : (i + 1) * settings.batch_size]
         xb, yb = train.gather(idx)
-        loss = torch.mean((net(xb) - yb) ** 2)
+        loss, count = _loss(net(xb), yb, None if train.weights is None else train.weights[idx])
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
-        running += loss.detach().double() * len(idx)
+        running += loss.detach().double() * count
         bar.update(1)
         if i % 50 == 0:
             bar.set_postfix(loss=f"{loss.item():.4g}", refresh=False)
@@ -238,14 +254,14 @@ def _sequence_epoch(net: PolicyNet, train: SequenceSet, opt: torch.optim.Optimiz
         for c0 in range(0, train.n_steps, chunk):
             u, state = net.run(feats[:, c0 : c0 + chunk], state)
             yb = targets[:, c0 : c0 + chunk]
-            loss = torch.mean((u - yb) ** 2)
+            loss, count = _loss(u, yb, None if train.weights is None else train.weights[rows, c0 : c0 + chunk])
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
             # Carry the state's values into the next chunk but cut the graph there: the
             # forward pass is the whole trajectory's, the gradient spans one chunk.
             state = tuple(t.detach() for t in state)
-            running += loss.detach().double() * (yb.shape[0] * yb.shape[1])
+            running += loss.detach().double() * count
             bar.update(1)
             if i % 50 == 0:
                 bar.set_postfix(loss=f"{loss.item():.4g}", refresh=False)
@@ -313,6 +329,8 @@ def fit(
         initial = evaluate_loss(net, val)
         history = []
         best = {"epoch": 0, "val_loss": initial, "state": {k: v.detach().cpu().clone() for k, v in net.state_dict().items()}}
+        if settings.check_initial and check is not None:
+            best.update({k: v for k, v in check(net).items() if k in ("val_success", "val_margin")})
     resumed_from = len(history)
     for entry in history:
         if on_epoch:
@@ -342,7 +360,7 @@ def fit(
         net.train()
         bar.set_description(f"epoch {epoch}/{settings.epochs}")
         running = run_epoch(net, train, opt, settings, gen, bar)
-        entry = {"epoch": epoch, "train_loss": float(running) / n, "val_loss": evaluate_loss(net, val),
+        entry = {"epoch": epoch, "train_loss": float(running) / train.total_weight, "val_loss": evaluate_loss(net, val),
                  "time_s": time.perf_counter() - t0}
         if check is not None and is_check_epoch(epoch, settings.check_every, settings.epochs):
             t1 = time.perf_counter()

@@ -1,0 +1,544 @@
+"""Closed-loop data aggregation (DAgger) for a training job, over a randomised plant set.
+
+Imitation from optimal trajectories teaches a network the expert's currents on the
+expert's own states. In closed loop the network makes small errors, visits states the
+expert never did and, on a plant unlike the nominal one, drifts further. Aggregation
+asks the expert what it would do *there* (Ross et al., 2011):
+
+round k = 1 … ``train.aggregate.rounds``
+    1. **Roll out** the current network (the model of round k − 1) in closed loop, as
+       :mod:`rwip.evaluation.rollout` does, from ``rollouts`` random initial states of the
+       sampling box, each on a plant drawn from ``train.aggregate.plants`` (mass,
+       springs, friction, spring rest offsets; optionally noise on the measured rates and
+       a one-period actuation delay, as the twin has them).
+    2. **Label** every ``label_every``-th visited state with the expert: the data's OCP
+       (``ocp``: horizon, terminal weight, bounds) solved from that state on that plant,
+       warm-started from the same rollout's previous plan, shifted. The label is the
+       plan's first current. Labels are solved on Dask like the OCP data, a shard of
+       rollouts per task.
+    3. **Fine-tune** the network for ``epochs`` epochs on the job's data plus every
+       round's rollouts so far, and keep the epoch ``train.select`` prefers (the
+       round's starting network competes: a round never makes the model worse on the
+       selection's own score).
+
+What a network learns from a rollout: a stateful LSTM runs over the whole visited
+sequence (its inputs are what it measured, the currents it applied when
+``with_currents``), and the loss is taken at the labelled steps only, each weighted by
+``label_every`` so that a rollout counts like an OCP trajectory of the same length. A
+window network (FNN) learns the same labelled (state, current) pairs.
+
+Storage (``data/aggregate/<job>/``): ``round-<k>/`` a :class:`rwip.data.shards.ShardStore`
+(``steps/`` one row per visited step, :data:`STEP_COLUMNS`; ``meta/`` one row per
+rollout: ``round``, ``traj_id``, the draws, ``x0_*``, ``p_*``, label counts),
+``checkpoint-round-<k>.pt`` the round's fine-tuning checkpoint, and ``rounds.json``
+the rounds' metrics. Round k's manifest holds the hash of the network that rolled out, so a
+resumed run re-uses exactly the shards that network's rollouts produce; the rollouts
+and labels depend only on the configuration, the round and the rollout index.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import logging
+import time
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import torch
+
+from rwip.data.shards import ShardStore, shard_ranges
+from rwip.data.trajectories import PARAM_COLUMNS, X0_COLUMNS, DataError, params_from_meta
+from rwip.evaluation.rollout import RolloutSettings, rollout
+from rwip.ocp.problem import OcpProblem
+from rwip.ocp.solver import cached_solver
+from rwip.parallel import map_tasks
+from rwip.plant import PlantParams
+from rwip.plant.model import STATE_NAMES
+from rwip.policies.base import Policy
+from rwip.policies.mpc import shift_plan
+from rwip.policies.neural import torch_policy
+
+log = logging.getLogger(__name__)
+
+#: Observed-state columns (what the network measured: the state plus sensor noise).
+OBS_COLUMNS: tuple[str, ...] = tuple(f"obs_{n}" for n in STATE_NAMES)
+#: Steps table of a rollout shard: the true state, the observation, the current applied
+#: on [t_k, t_k+1) (A) and the expert's label (A; NaN where not labelled).
+STEP_COLUMNS: tuple[str, ...] = ("traj_id", "k", "t", *STATE_NAMES, *OBS_COLUMNS, "a1", "a2", "u1", "u2")
+#: Draw columns of a rollout's metadata row.
+DRAW_COLUMNS: tuple[str, ...] = ("mass_frac", "spring_scale", "friction_scale", "theta1_0", "theta2_0")
+SUMMARY = "rounds.json"
+
+
+# ------------------------------------------------------------------ plants and states
+def _rng(seed: int, job: str, round_k: int, i: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence([int(seed), zlib.crc32(f"aggregate/{job}".encode()),
+                                                         int(round_k), int(i)]))
+
+
+def draw_rollouts(agg: Any, sampling: Any, nominal: PlantParams, holder_height: float, job: str, round_k: int,
+                  ids: range | np.ndarray) -> tuple[np.ndarray, np.ndarray, pd.DataFrame]:
+    """Initial states and plants of rollouts ``ids`` of round ``round_k`` (domain randomisation).
+
+    Each rollout draws from its own generator, seeded by
+    ``(train.aggregate.seed, job, round, id)``: the same whatever the shard size or order.
+
+    Parameters
+    ----------
+    agg : AggregateSection
+        ``train.aggregate`` (``seed``, ``plants``).
+    sampling : SamplingSection
+        The box of initial states (``theta_max``, ``thetadot_max``, ``phidot_max``).
+    nominal : PlantParams
+    holder_height : float
+        ``plant.mass_holder_height``, m.
+
+    Returns
+    -------
+    x0 : ndarray, (R, 6)
+        rad and rad/s, uniform in the sampling box.
+    params : ndarray, (R, N_PARAMS)
+    draws : DataFrame, R rows
+        :data:`DRAW_COLUMNS`; each uniform in its ``plants`` range, edges included.
+    """
+    pl = agg.plants
+    hi = np.array([sampling.theta_max] * 2 + [sampling.thetadot_max] * 2 + [sampling.phidot_max] * 2)
+    lo_p = np.array([pl.mass_frac[0], pl.spring_scale[0], pl.friction_scale[0], pl.rest_offset[0], pl.rest_offset[0]])
+    hi_p = np.array([pl.mass_frac[1], pl.spring_scale[1], pl.friction_scale[1], pl.rest_offset[1], pl.rest_offset[1]])
+    x0, params, draws = [], [], []
+    for i in ids:
+        rng = _rng(agg.seed, job, round_k, i)
+        x0.append(rng.uniform(-hi, hi))
+        d = rng.uniform(lo_p, hi_p)
+        plant = nominal.perturbed(d[0], d[1], d[2], holder_height=holder_height)
+        plant = dataclasses.replace(plant, theta1_0=float(d[3]), theta2_0=float(d[4]))
+        params.append(plant.to_vector())
+        draws.append(d)
+    n = len(x0)
+    return (np.array(x0).reshape(n, 6), np.array(params).reshape(n, len(PARAM_COLUMNS)),
+            pd.DataFrame(np.array(draws).reshape(n, len(DRAW_COLUMNS)), columns=list(DRAW_COLUMNS)))
+
+
+class SensedPolicy(Policy):
+    """A policy behind the twin's sensing and actuation: rate noise and a one-period delay.
+
+    ``act`` receives the true states; the wrapped policy sees them with Gaussian noise of
+    rms ``noise`` (rad/s) on the four rates, and with ``delay = 1`` its request of one
+    period is what the plant gets in the next (zero in the first). :attr:`observed`
+    keeps every observation, ``(B, N, 6)`` after a rollout.
+    """
+
+    def __init__(self, inner: Policy, noise: float, delay: int, rng: np.random.Generator) -> None:
+        self.inner, self.noise, self.delay, self.rng = inner, float(noise), int(delay), rng
+        self.name = inner.name
+        self.observed: list[np.ndarray] = []
+
+    def reset(self, batch: int) -> None:
+        super().reset(batch)
+        self.inner.reset(batch)
+        self.observed = []
+        self._pending = np.zeros((batch, 2))
+
+    def act(self, x: np.ndarray) -> np.ndarray:
+        obs = np.array(x, dtype=float)
+        if self.noise > 0:
+            obs[:, 2:] += self.noise * self.rng.standard_normal((obs.shape[0], 4))
+        self.observed.append(obs)
+        u = np.asarray(self.inner.act(obs), dtype=float)
+        if self.delay:
+            u, self._pending = self._pending, u
+        return u
+
+
+@dataclass
+class Rollouts:
+    """Closed-loop rollouts of one round.
+
+    Attributes
+    ----------
+    x : ndarray, (R, N + 1, 6)
+        True states visited, rad and rad/s.
+    obs : ndarray, (R, N + 1, 6)
+        What the network measured (``x`` plus noise; the final state's observation is the state).
+    applied : ndarray, (R, N, 2)
+        Currents applied, A (after saturation and the wheel-speed limit).
+    params : ndarray, (R, N_PARAMS)
+    """
+
+    x: np.ndarray
+    obs: np.ndarray
+    applied: np.ndarray
+    params: np.ndarray
+
+
+def roll_out(net: torch.nn.Module, x0: np.ndarray, params: np.ndarray, settings: RolloutSettings, noise: float,
+             delay: int, rng: np.random.Generator) -> Rollouts:
+    """Run ``net`` (a CPU copy, eval mode) in closed loop from ``x0`` on ``params``.
+
+    Parameters
+    ----------
+    x0 : ndarray, (R, 6)
+    params : ndarray, (R, N_PARAMS)
+    settings : RolloutSettings
+        Integrator, limits and horizon (``ocp.horizon``).
+    noise, delay : float, int
+        :class:`SensedPolicy`.
+    rng : Generator
+        The noise's generator.
+    """
+    import copy
+
+    policy = SensedPolicy(torch_policy(copy.deepcopy(net).cpu().eval(), name="aggregate"), noise, delay, rng)
+    res = rollout(policy, x0, params, settings)
+    obs = np.concatenate([np.stack(policy.observed, axis=1), res.x[:, -1:]], axis=1)
+    return Rollouts(x=res.x, obs=obs, applied=res.u, params=np.asarray(params, dtype=float))
+
+
+# ------------------------------------------------------------------ expert labels
+def label_steps(n_steps: int, every: int) -> np.ndarray:
+    """Indices of the labelled steps of an ``n_steps`` rollout: 0, every, 2·every, … < n_steps."""
+    return np.arange(0, n_steps, every)
+
+
+def label_rollouts(problem: OcpProblem, solver_settings: dict, x: np.ndarray, params: np.ndarray, every: int
+                   ) -> tuple[np.ndarray, pd.DataFrame]:
+    """The expert's current at every ``every``-th visited state of each rollout.
+
+    Parameters
+    ----------
+    problem : OcpProblem
+        The expert (the data's OCP).
+    solver_settings : dict
+        :func:`rwip.ocp.solver.build_solver` settings.
+    x : ndarray, (R, N + 1, 6)
+        Visited states.
+    params : ndarray, (R, N_PARAMS)
+    every : int
+
+    Returns
+    -------
+    labels : ndarray, (R, N, 2)
+        The first current of the plan solved from ``x[r, k]`` on ``params[r]`` at the
+        labelled steps (A); NaN elsewhere and where the solve did not converge.
+    stats : DataFrame, R rows
+        ``n_labels``, ``n_failed``, ``iterations_median``, ``solve_time_total`` (s; a
+        measurement, so it is reported, never stored in a shard).
+    """
+    solver = cached_solver(problem, **solver_settings)
+    r, n1, _ = x.shape
+    labels = np.full((r, n1 - 1, 2), np.nan)
+    rows = []
+    for b in range(r):
+        plan = None
+        times, iters, failed = [], [], 0
+        for k in label_steps(n1 - 1, every):
+            guess = None if plan is None else shift_plan(plan[0], plan[1], every, x[b, k])
+            res = solver.solve(x[b, k], params[b], guess=guess)
+            times.append(res.solve_time)
+            iters.append(res.iterations)
+            if res.success and np.isfinite(res.u).all():
+                labels[b, k] = res.u[0]
+                plan = (np.asarray(res.x), np.asarray(res.u))
+            else:
+                failed += 1
+                plan = None  # a failed plan is no warm start
+        rows.append({"n_labels": len(times), "n_failed": failed, "iterations_median": float(np.median(iters)),
+                     "solve_time_total": float(np.sum(times))})
+    return labels, pd.DataFrame(rows)
+
+
+def label_shard(index: int, problem: OcpProblem, solver_settings: dict, ids: np.ndarray, rollouts: Rollouts,
+                every: int, dt: float) -> tuple[int, pd.DataFrame, pd.DataFrame]:
+    """Label one shard of rollouts (runs in a Dask worker); returns its steps and metadata."""
+    labels, stats = label_rollouts(problem, solver_settings, rollouts.x, rollouts.params, every)
+    r, n1, _ = rollouts.x.shape
+    k = np.tile(np.arange(n1, dtype=np.int32), r)
+    pad = np.full((r, 1, 2), np.nan)
+    frame = {"traj_id": np.repeat(np.asarray(ids, dtype=np.int64), n1), "k": k, "t": k * dt}
+    for j, name in enumerate(STATE_NAMES):
+        frame[name] = rollouts.x[:, :, j].ravel()
+    for j, name in enumerate(OBS_COLUMNS):
+        frame[name] = rollouts.obs[:, :, j].ravel()
+    applied = np.concatenate([rollouts.applied, pad], axis=1)
+    lab = np.concatenate([labels, pad], axis=1)
+    frame.update(a1=applied[..., 0].ravel(), a2=applied[..., 1].ravel(), u1=lab[..., 0].ravel(),
+                 u2=lab[..., 1].ravel())
+    stats.insert(0, "traj_id", np.asarray(ids, dtype=np.int64))
+    return index, pd.DataFrame(frame), stats
+
+
+# ------------------------------------------------------------------ rounds on disk
+def net_hash(net: torch.nn.Module) -> str:
+    """Hash of a network's weights (the rollouts of a round depend on them)."""
+    h = hashlib.sha256()
+    for name, t in sorted(net.state_dict().items()):
+        h.update(name.encode())
+        h.update(t.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()[:16]
+
+
+@dataclass(frozen=True)
+class RoundSpec:
+    """What one round's shards depend on."""
+
+    job: str
+    round_k: int
+    net: str
+    agg: dict
+    box: tuple[float, float, float]
+    problem: OcpProblem
+    solver: dict
+    rollout: str
+
+    def manifest(self) -> dict[str, Any]:
+        return {"job": self.job, "round": self.round_k, "net": self.net,
+                "aggregate": {k: v for k, v in self.agg.items() if k not in ("rounds", "epochs")},
+                "box": list(self.box), "problem": list(self.problem.key()), "solver": self.solver,
+                "rollout": self.rollout}
+
+
+def round_store(folder: Path, round_k: int) -> ShardStore:
+    """The shard store of round ``round_k`` under ``data/aggregate/<job>``."""
+    return ShardStore(Path(folder) / f"round-{round_k:02d}")
+
+
+def run_round(spec: RoundSpec, agg: Any, sampling: Any, nominal: PlantParams, holder_height: float,
+              net: torch.nn.Module, settings: RolloutSettings, folder: Path, client: Any | None,
+              overwrite: bool = False, max_shards: int | None = None) -> dict[str, Any]:
+    """Roll out, label and store one round (resuming its finished shards).
+
+    Returns
+    -------
+    dict
+        ``round``, ``rollouts``, ``labels``, ``label_failures``, ``label_solve_s`` (solver
+        time of the labels solved in this call), ``rollout_s``, ``label_wall_s``,
+        ``shards_resumed``, ``settled`` (fraction of rollouts that met the success
+        criterion: the network's own score on this round's plants).
+    """
+    from rwip.evaluation.success import is_success
+
+    store = round_store(folder, spec.round_k)
+    ranges = shard_ranges(agg.rollouts, agg.shard_size)
+    with store.writer(spec.manifest()):
+        store.prepare(spec.manifest(), overwrite)
+        store.repair(ranges)
+        done = store.finished()
+        todo = [i for i in range(len(ranges)) if i not in done]
+        t0 = time.perf_counter()
+        x0, params, draws = draw_rollouts(agg, sampling, nominal, holder_height, spec.job, spec.round_k,
+                                          range(agg.rollouts))
+        # The noise of rollout i is drawn from its own stream too: shards do not depend on
+        # which ones were already finished.
+        parts = []
+        for i in range(len(ranges)):
+            if i not in todo:
+                continue
+            rows = np.asarray(ranges[i])
+            rng = np.random.default_rng([agg.seed, spec.round_k, i, 1])
+            parts.append((i, rows, roll_out(net, x0[rows], params[rows], settings, agg.plants.sensor_noise,
+                                            agg.plants.delay_steps, rng)))
+        rollout_s = time.perf_counter() - t0
+        solve_s = 0.0
+
+        def handle(out: tuple[int, pd.DataFrame, pd.DataFrame]) -> None:
+            nonlocal solve_s
+            index, steps, stats = out
+            rows = np.asarray(ranges[index])
+            meta = pd.concat([pd.DataFrame({"round": spec.round_k, "traj_id": rows.astype(np.int64)}),
+                              draws.iloc[rows].reset_index(drop=True),
+                              pd.DataFrame(x0[rows], columns=list(X0_COLUMNS)),
+                              pd.DataFrame(params[rows], columns=list(PARAM_COLUMNS)),
+                              stats.drop(columns=["traj_id", "solve_time_total"])], axis=1)
+            # Shards hold what the configuration determines, not timings: a resumed
+            # round writes the same bytes as an uninterrupted one.
+            store.write(index, steps, meta)
+            solve_s += float(stats["solve_time_total"].sum())
+
+        fingerprint = store.fingerprint(spec.manifest())
+        work = ((f"aggregate-{spec.job}-{spec.round_k}-{i}-{fingerprint}",
+                 (i, spec.problem, spec.solver, rows, ro, agg.label_every, settings.dt)) for i, rows, ro in parts)
+        t1 = time.perf_counter()
+        map_tasks(label_shard, work, handle, client, max_results=max_shards)
+        label_wall = time.perf_counter() - t1
+        meta = store.read_meta()
+    steps, _ = store.read()
+    x = steps[list(STATE_NAMES)].to_numpy().reshape(len(meta), -1, 6)
+    settled = is_success(x, settings.dt, settings.criterion)
+    return {"round": spec.round_k, "rollouts": int(len(meta)), "labels": int(meta["n_labels"].sum()),
+            "label_failures": int(meta["n_failed"].sum()), "label_solve_s": round(solve_s, 2),
+            "rollout_s": round(rollout_s, 2), "label_wall_s": round(label_wall, 2),
+            "shards_resumed": len(done), "settled": float(np.mean(settled))}
+
+
+@dataclass
+class AggregatedSet:
+    """The labelled rollouts of rounds 1 … k as training sequences.
+
+    Attributes
+    ----------
+    obs : ndarray, (R, N + 1, 6)
+        The network's inputs (measured states).
+    applied : ndarray, (R, N, 2)
+        Currents applied (the inputs of ``with_currents`` networks), A.
+    labels : ndarray, (R, N, 2)
+        Expert currents, 0 where not labelled, A.
+    weights : ndarray, (R, N)
+        ``label_every`` at the labelled steps, 0 elsewhere.
+    params : ndarray, (R, N_PARAMS)
+    """
+
+    obs: np.ndarray
+    applied: np.ndarray
+    labels: np.ndarray
+    weights: np.ndarray
+    params: np.ndarray
+
+    def head_steps(self, n_steps: int) -> "AggregatedSet":
+        return AggregatedSet(self.obs[:, : n_steps + 1], self.applied[:, :n_steps], self.labels[:, :n_steps],
+                             self.weights[:, :n_steps], self.params)
+
+    def fingerprint(self) -> str:
+        h = hashlib.sha256()
+        for a in (self.obs, self.applied, self.labels, self.weights, self.params):
+            h.update(np.ascontiguousarray(a).tobytes())
+        return h.hexdigest()[:16]
+
+
+def read_rounds(folder: Path, rounds: int, every: int) -> AggregatedSet:
+    """Rounds 1 … ``rounds`` of ``data/aggregate/<job>`` as one :class:`AggregatedSet`.
+
+    Raises
+    ------
+    DataError
+        A round folder is missing or damaged (names it).
+    """
+    parts = []
+    for k in range(1, rounds + 1):
+        steps, meta = round_store(folder, k).read()
+        r = len(meta)
+        n1 = len(steps) // r
+        obs = steps[list(OBS_COLUMNS)].to_numpy().reshape(r, n1, 6)
+        applied = steps[["a1", "a2"]].to_numpy().reshape(r, n1, 2)[:, :-1]
+        lab = steps[["u1", "u2"]].to_numpy().reshape(r, n1, 2)[:, :-1]
+        ok = np.isfinite(lab).all(axis=2)
+        parts.append(AggregatedSet(obs, applied, np.where(ok[..., None], lab, 0.0), ok * float(every),
+                                   params_from_meta(meta)))
+    if not parts:
+        raise DataError(f"{folder}: no aggregation rounds")
+    return AggregatedSet(*(np.concatenate([getattr(p, f.name) for p in parts])
+                           for f in dataclasses.fields(AggregatedSet)))
+
+
+def write_summary(folder: Path, rounds: list[dict[str, Any]]) -> None:
+    """``data/aggregate/<job>/rounds.json``: one entry per round (empty: no aggregation)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    tmp = folder / f".{SUMMARY}.tmp"
+    tmp.write_text(json.dumps({"rounds": rounds}, indent=2) + "\n")
+    tmp.replace(folder / SUMMARY)
+
+
+# ------------------------------------------------------------------ the rounds of a job
+def aggregate_and_finetune(cfg: Any, name: str, net: Any, first: Any, train_w: Any, val_w: Any, settings: Any,
+                           check: Any, base_identity: dict, paths: Any, n_keep: int | None, device: torch.device,
+                           client: Any | None, on_epoch: Any = None) -> tuple[Any, list[dict[str, Any]]]:
+    """Rounds 1 … ``train.aggregate.rounds`` of job ``name`` after its first fit.
+
+    Parameters
+    ----------
+    cfg : RwipConfig
+    name : str
+        The job (``train.jobs`` key).
+    net : PolicyNet
+        Holds the first fit's selected weights; left holding the last round's.
+    first : FitResult
+        The first fit (its history continues in the returned result).
+    train_w, val_w : WindowSet or SequenceSet
+        The job's own training and validation samples (drop_final applied).
+    settings : FitSettings
+        The first fit's settings; each round runs ``train.aggregate.epochs`` of them.
+    check : ClosedLoopCheck or None
+        The selection's closed-loop check.
+    base_identity : dict
+        The first fit's resume identity (each round's adds the round and its data).
+    paths : Paths
+    n_keep : int or None
+        Steps of each rollout that enter the loss (``train.drop_final``); None: all.
+    device : torch.device
+    client : distributed.Client or None
+        Where the labels are solved.
+
+    Returns
+    -------
+    result : FitResult
+        The last round's (``history`` holds every epoch of every fit, numbered on).
+    rounds : list of dict
+        :func:`run_round`'s metrics per round, plus the round's kept epoch and score.
+    """
+    from rwip.evaluation.rollout import RolloutSettings
+    from rwip.data.windows import SequenceSet
+    from rwip.ocp.problem import OcpProblem
+    from rwip.config import load_plant_params
+    from rwip.tracking import params_hash
+    from rwip.training.loop import fit
+
+    agg = cfg.train.aggregate
+    folder = paths.aggregate(name, write=True)
+    settings_roll = RolloutSettings.from_config(cfg)
+    problem = OcpProblem.from_config(cfg.ocp)
+    solver = {"solver": cfg.ocp.solver, "tol": cfg.ocp.tol, "max_iter": cfg.ocp.max_iter,
+              "max_cpu_time": cfg.ocp.max_cpu_time, "compile": cfg.ocp.compile, "guess": cfg.ocp.guess,
+              "fallback": cfg.ocp.fallback}
+    nominal = load_plant_params(cfg, paths)
+    box = (cfg.sampling.theta_max, cfg.sampling.thetadot_max, cfg.sampling.phidot_max)
+    history = list(first.history)
+    result = first
+    rounds: list[dict[str, Any]] = []
+    stateful = isinstance(train_w, SequenceSet)
+    for k in range(1, agg.rounds + 1):
+        spec = RoundSpec(job=name, round_k=k, net=net_hash(net), agg=agg.model_dump(), box=box, problem=problem,
+                         solver=solver, rollout=repr(settings_roll))
+        info = run_round(spec, agg, cfg.sampling, nominal, cfg.plant.mass_holder_height, net, settings_roll, folder,
+                         client, overwrite=cfg.shards.overwrite)
+        data = read_rounds(folder, k, agg.label_every)
+        if n_keep is not None:
+            data = data.head_steps(n_keep)
+        if stateful:
+            extra = SequenceSet.build(data.obs, data.labels, net.with_currents, device, weights=data.weights,
+                                      u_inputs=data.applied)
+        else:
+            from rwip.data.windows import WindowSet
+
+            extra = WindowSet.build(data.obs, data.labels, net.window, net.with_currents, device,
+                                    weights=data.weights, u_inputs=data.applied)
+        joined = train_w.concat(extra)
+        identity = {**base_identity, "round": k, "start": spec.net, "aggregated": data.fingerprint(),
+                    "round_epochs": agg.epochs}
+        round_settings = dataclasses.replace(settings, epochs=agg.epochs, check_initial=True,
+                                             seed=settings.seed + 1000 * k)
+        offset = len(history)
+
+        def numbered(entry: dict[str, float], offset: int = offset) -> None:
+            if on_epoch is not None:
+                on_epoch({**entry, "epoch": entry["epoch"] + offset})
+
+        # Beside the round's shards: a persisted stage output, so a killed round resumes.
+        ckpt = folder / f"checkpoint-round-{k:02d}.pt"
+        result = fit(net, joined, val_w, round_settings, checkpoint=ckpt, config_hash=params_hash(identity),
+                     on_epoch=numbered, check=check)
+        net.load_state_dict(result.best_state)
+        history.extend({**h, "epoch": h["epoch"] + offset, "round": k} for h in result.history)
+        info.update(kept_epoch=result.best_epoch, val_success=result.best_val_success,
+                    n_traj_aggregated=int(len(data.params)))
+        rounds.append(info)
+        write_summary(folder, rounds)
+        log.info("train@%s: aggregation round %d: %d rollouts (%.0f %% settled), %d labels (%d failed), "
+                 "kept epoch %d of %d, val. success %s", name, k, info["rollouts"], 100 * info["settled"],
+                 info["labels"], info["label_failures"], result.best_epoch, agg.epochs, result.best_val_success)
+    result = dataclasses.replace(result, history=history)
+    return result, rounds
