@@ -208,6 +208,7 @@ robustness:
     sets:
     - nominal
     - perturbed
+    perturbation: null
   map:
     n: 200
     mass_frac:
@@ -252,6 +253,7 @@ rig:
   safety:
     angle_limit: 0.8
     max_late_ticks: 5
+    watchdog_periods: 3
     i_max: 3.0
   sensors:
     encoder_ppr: 2048

@@ -6,6 +6,8 @@ rate_hz: 100.0              # control rate; must equal 1/ocp.dt
 safety:
   angle_limit: 0.8          # rad, |theta1| or |theta2| beyond -> zero current and stop
   max_late_ticks: 5         # late sample clocks per run before the watchdog stops it
+  watchdog_periods: 3       # no write for 3 periods (30 ms): an independent watchdog zeroes the
+                            # drives, even while the control loop is blocked (rwip.rig.watchdog)
   i_max: 3.0                # A, clamp at the output
 sensors:                    # calibration: the twin synthesises, the DAQ decodes with it
   encoder_ppr: 2048         # AMT102 DIP setting; X4 decoding -> 8192 counts/rev

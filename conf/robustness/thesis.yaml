@@ -5,7 +5,10 @@
 seed: 20261215
 random:                  # the thesis's "500 random initial conditions" (Table 4.4)
   n: 500                 # states per set, uniform in the sampling box, not filtered
-  sets: [nominal, perturbed]   # nominal plant / a plant per state from sampling.perturbation
+  sets: [nominal, perturbed]   # nominal plant / a plant per state from `perturbation`
+  perturbation: null     # the perturbed set's ranges; null: sampling.perturbation, the training box.
+                         # e.g. {mass_frac: [0.3, 0.6], spring_scale: [0.6, 0.8], friction_scale: [0.8, 1.2]}
+                         # tests outside the box the networks were trained on
 map:                     # the same n states on every cell of the grid
   n: 200
   mass_frac: [0.0, 0.1, 0.2, 0.3, 0.45, 0.6]   # added mass at the holder, fraction of m_p

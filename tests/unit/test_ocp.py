@@ -3,6 +3,8 @@ consistency with the plant's own RK4) and clear configuration errors."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -14,7 +16,8 @@ from rwip.plant import Plant, PlantParams
 
 # Horizon 1 s (N = 100) keeps every solve well under a second; one compiled library
 # (cached in RWIP_CACHE / ~/.cache/rwip) serves all tests here and in test_generate.py.
-SHORT = ["ocp.horizon=1.0", "plant.source=config", "tracking.enabled=false"]
+# The thesis's problem (ocp=thesis_4s); the terminal weight has tests of its own below.
+SHORT = ["ocp=thesis_4s", "ocp.horizon=1.0", "plant.source=config", "tracking.enabled=false"]
 X0S = np.array([[0.3, -0.2, 1.0, -2.0, 100.0, -250.0], [-0.5, 0.4, 3.0, 2.0, -280.0, 50.0]])
 
 
@@ -39,12 +42,40 @@ def nominal(cfg):
 
 
 def test_problem_from_config_is_the_thesis_ocp():
-    cfg = compose([])
-    p = OcpProblem.from_config(cfg.ocp)
+    p = OcpProblem.from_config(compose(["ocp=thesis_4s"]).ocp)
     assert p.n_steps == 400 and p.dt == 0.01
     assert p.Q == (5e4, 5e4, 500.0, 100.0, 1e-2, 1e-2) and p.R == (1e-5, 1e-5)
     assert (p.u_max, p.phidot_max) == (3.0, 300.0) and p.terminal == "none"
-    assert OcpProblem.from_config(cfg.ocp, horizon=1.0).n_steps == 100
+    assert OcpProblem.from_config(compose([]).ocp, horizon=1.0).n_steps == 100
+    # The default expert is the same problem with the terminal Riccati weight, nothing else.
+    default = OcpProblem.from_config(compose([]).ocp)
+    assert default.terminal == "lqr"
+    assert dataclasses.replace(default, terminal="none") == p
+
+
+def test_the_stabilising_expert_settles_where_the_thesis_ocp_drifts_off(cfg, nominal):
+    """Mass 0, springs 0.8 (an open-loop-stable, soft plant), random states of the sampling
+    box: the 4 s optimum without a terminal weight lets the state drift out of the success
+    window in its last half-second on some of them; with the plant's own Riccati weight
+    every one settles (the measurement behind the default: docs/ocp.md)."""
+    from rwip.evaluation.success import is_success
+
+    plant = nominal.perturbed(0.0, 0.8, 1.0, holder_height=cfg.plant.mass_holder_height)
+    rng = np.random.default_rng(12)
+    hi = np.array([cfg.sampling.theta_max] * 2 + [cfg.sampling.thetadot_max] * 2 + [cfg.sampling.phidot_max] * 2)
+    x0s = rng.uniform(-hi, hi, size=(12, 6))
+    settled = {}
+    for name in ("thesis_4s", "stabilising"):
+        c = compose([f"ocp={name}"])
+        solver = build_solver(OcpProblem.from_config(c.ocp), c.ocp)
+        xs = []
+        for x0 in x0s:
+            res = solver.solve(x0, plant.to_vector())
+            assert res.success
+            xs.append(res.x)
+        settled[name] = is_success(np.stack(xs), c.ocp.dt, c.evaluate.success)
+    assert settled["stabilising"].all(), settled
+    assert (~settled["thesis_4s"]).sum() >= 2, settled
 
 
 def test_optimum_agrees_with_a_second_transcription(problem, nominal):

@@ -74,6 +74,20 @@ def test_random_states_fill_the_sampling_box_and_plants_honour_the_ranges(nomina
     assert pert.plant["in_box"].all()
 
 
+def test_the_random_protocol_can_draw_outside_the_training_box_with_one_override(nominal):
+    box = _cfg("robustness.random.n=200")
+    out = _cfg("robustness.random.n=200",
+               "robustness.random.perturbation={mass_frac:[0.3,0.6],spring_scale:[0.6,0.8],friction_scale:[1,1]}")
+    _, pert = random_groups(out.robustness, out.sampling, nominal, out.plant.mass_holder_height)
+    _, inside = random_groups(box.robustness, box.sampling, nominal, box.plant.mass_holder_height)
+    v = pert.plant
+    assert v["mass_frac"].between(0.3, 0.6).all() and v["spring_scale"].between(0.6, 0.8).all()
+    assert (v["friction_scale"] == 1).all()
+    # in_box still marks the training box (sampling.perturbation: mass <= 0.3, springs >= 0.8)
+    assert not v["in_box"].any()
+    np.testing.assert_array_equal(pert.x0, inside.x0)  # the same initial states
+
+
 def test_map_has_the_same_states_in_every_cell_and_marks_the_training_box(nominal):
     cfg = _cfg(*SMALL_MAP)
     cells = map_groups(cfg.robustness, cfg.sampling, nominal, cfg.plant.mass_holder_height)

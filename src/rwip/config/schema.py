@@ -316,7 +316,10 @@ class RandomProtocol(_Section):
     n: int = Field(ge=1, description="unfiltered initial states per set")
     sets: list[Literal["nominal", "perturbed"]] = Field(
         min_length=1, description="nominal: the nominal plant; perturbed: a plant per state drawn from "
-                                  "sampling.perturbation")
+                                  "perturbation")
+    perturbation: PerturbationSection | None = Field(
+        description="the changed-parameter ranges of the perturbed set; null: sampling.perturbation (the "
+                    "training box). Set it to test outside the box the networks were trained on")
 
 
 class MapProtocol(_Section):
@@ -375,6 +378,8 @@ class SafetySection(_Section):
     angle_limit: float = Field(gt=0, le=math.pi / 2)
     max_late_ticks: int = Field(ge=1)
     i_max: float = Field(gt=0)
+    watchdog_periods: int = Field(ge=1, le=100, description="control periods without a write after which the "
+                                                            "independent watchdog zeroes the drives")
 
 
 class RigSection(_Section):

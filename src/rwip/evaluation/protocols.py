@@ -152,14 +152,16 @@ def random_groups(robustness: Any, sampling: Any, nominal: PlantParams, holder_h
     ----------
     robustness : RobustnessSection
     sampling : SamplingSection
-        The box of initial states and ``perturbation`` (the changed-parameter ranges).
+        The box of initial states and ``perturbation`` (the training box; the
+        changed-parameter ranges unless ``robustness.random.perturbation`` is set).
     nominal : PlantParams
     holder_height : float
         ``plant.mass_holder_height``, m.
     """
     n = robustness.random.n
     x0 = initial_states(robustness.seed, "random", n, sampling)
-    pert = sampling.perturbation
+    # The evaluation's own distribution, or the training box; in_box always marks the latter.
+    pert = robustness.random.perturbation or sampling.perturbation
     groups = []
     for set_name in robustness.random.sets:
         if set_name == "nominal":
@@ -174,7 +176,7 @@ def random_groups(robustness: Any, sampling: Any, nominal: PlantParams, holder_h
         offset = np.zeros(n)
         plant = pd.DataFrame({"mass_frac": mass, "spring_scale": spring, "friction_scale": friction,
                               "rest_offset": offset,
-                              "in_box": in_training_box(mass, spring, friction, offset, pert)})
+                              "in_box": in_training_box(mass, spring, friction, offset, sampling.perturbation)})
         groups.append(StateGroup("random", set_name, np.arange(n, dtype=np.int64), x0.copy(), params, plant))
     return groups
 

@@ -49,7 +49,7 @@ from rwip.policies.neural import (
     WindowPolicy,
 )
 from rwip.policies.networks import (
-    PolicyNet, StatefulRecurrentNet, feature_names, network_from_spec, torch_file_bytes,
+    PolicyNet, StatefulRecurrentNet, canonical_torchscript, feature_names, network_from_spec, torch_file_bytes,
 )
 
 log = logging.getLogger(__name__)
@@ -206,7 +206,7 @@ def save_policy(net: PolicyNet, folder: Path, name: str, extra: dict[str, Any] |
         }
         onnx_io = (["x"], ["u"], {"window": 0})
     scripted = _quiet_jit(torch.jit.script, module)
-    script = torch_file_bytes(lambda buf: _quiet_jit(torch.jit.save, scripted, buf))
+    script = canonical_torchscript(torch_file_bytes(lambda buf: _quiet_jit(torch.jit.save, scripted, buf)))
     _atomic(folder / TORCHSCRIPT, lambda tmp: tmp.write_bytes(script))
     _export_onnx(module, example, folder / ONNX, *onnx_io)
     scaling = {"features": feature_names(net.with_currents), "mean": net.in_mean.tolist(),

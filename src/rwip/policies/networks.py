@@ -491,3 +491,67 @@ def torch_file_bytes(save: Callable[[Any], None]) -> bytes:
     buf = io.BytesIO()
     save(buf)
     return buf.getvalue()
+
+
+def canonical_torchscript(data: bytes) -> bytes:
+    """A TorchScript archive made independent of the process that wrote it.
+
+    ``torch.jit.save`` writes two things that change from one process to the next
+    although the model does not: ``.data/serialization_id`` (random), and the order of
+    a module's ``Final`` constants in its generated code (collected in a set, so
+    ordered by the string hash, i.e. by ``PYTHONHASHSEED``). The archive is rewritten
+    entry by entry in its own order and compression, with the constant declarations of
+    every code file sorted, the id replaced by digits of a hash of the other entries
+    and fixed timestamps. :func:`rwip.policies.exported.save_policy` loads the result
+    back and checks it against the eager network.
+
+    Parameters
+    ----------
+    data : bytes
+        What ``torch.jit.save`` wrote (:func:`torch_file_bytes`).
+
+    Returns
+    -------
+    bytes
+        An equivalent archive, identical for identical models.
+    """
+    import hashlib
+    import io
+    import re
+    import zipfile
+
+    final = re.compile(rb"^\s+\w+ : Final\[.*$")
+
+    def sort_constants(code: bytes) -> bytes:
+        out, run = [], []
+        for line in code.split(b"\n") + [None]:
+            if line is not None and final.match(line):
+                run.append(line)
+                continue
+            out.extend(sorted(run))
+            run = []
+            if line is not None:
+                out.append(line)
+        return b"\n".join(out)
+
+    src = zipfile.ZipFile(io.BytesIO(data))
+    entries = []
+    for info in src.infolist():
+        body = src.read(info)
+        if info.filename.endswith(".py") and "/code/" in info.filename:
+            body = sort_constants(body)
+        entries.append((info, body))
+    h = hashlib.sha256()
+    for info, body in entries:
+        if not info.filename.endswith("/.data/serialization_id"):
+            h.update(info.filename.encode() + b"\0" + body)
+    out = io.BytesIO()
+    with zipfile.ZipFile(out, "w") as dst:
+        for info, body in entries:
+            if info.filename.endswith("/.data/serialization_id"):
+                body = str(int.from_bytes(h.digest(), "big")).encode()[: max(1, len(body))]
+            z = zipfile.ZipInfo(info.filename, date_time=(1980, 1, 1, 0, 0, 0))
+            z.compress_type = info.compress_type
+            z.external_attr = info.external_attr
+            dst.writestr(z, body)
+    return out.getvalue()

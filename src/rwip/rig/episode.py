@@ -46,7 +46,7 @@ CMD_COLUMNS = tuple(f"{n}_cmd" for n in INPUT_NAMES)
 LOG_COLUMNS = ("k", "t", *STATE_NAMES, *INPUT_NAMES, *CMD_COLUMNS, *RAW_COLUMNS, *TRUE_COLUMNS)
 
 #: Reasons after which a run counts as finished (a resumed stage does not redo it).
-FINAL_REASONS = ("completed", "angle_limit", "nan_sensor", "nan_command", "late_ticks", "policy_error")
+FINAL_REASONS = ("completed", "angle_limit", "nan_sensor", "nan_command", "late_ticks", "watchdog", "policy_error")
 
 
 class DataFileError(DataError):

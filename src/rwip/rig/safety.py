@@ -7,6 +7,11 @@
   clock) and raises :class:`SafetyStop`.
 * A watchdog counts late ticks (missed sample clocks reported by the rig) and stops
   the run after ``safety.max_late_ticks`` of them.
+* An independent deadline watchdog (:mod:`rwip.rig.watchdog`) zeroes the drives itself
+  when no write has come for ``safety.watchdog_periods`` control periods — while the
+  control loop is still blocked, e.g. inside ``policy.act`` — and the loop then stops
+  with reason ``watchdog``. On hardware it is a thread on the host clock; on a rig
+  with simulated time (the twin) it runs on the rig's own clock.
 * :meth:`SafeRig.stop` writes zero and releases the rig; :func:`guarded` makes sure
   it runs on every exit path — normal end, exception, Ctrl-C and SIGTERM (what DVC
   and schedulers send to a stage they kill).
@@ -24,6 +29,7 @@ import numpy as np
 
 from rwip.config.schema import SafetySection
 from rwip.rig.base import Measurement, Rig
+from rwip.rig.watchdog import DeadlineWatchdog
 
 log = logging.getLogger(__name__)
 
@@ -34,7 +40,7 @@ class SafetyStop(RuntimeError):
     Attributes
     ----------
     reason : str
-        ``angle_limit``, ``nan_sensor``, ``nan_command`` or ``late_ticks``.
+        ``angle_limit``, ``nan_sensor``, ``nan_command``, ``late_ticks`` or ``watchdog``.
     tick : int
         Tick at which it tripped.
     """
@@ -70,18 +76,34 @@ class SafeRig:
         self.tripped: SafetyStop | None = None
         self.last_output = np.zeros(2)
         self.last_measurement: Measurement | None = None
+        # One lock for every write to the drives: the watchdog's zero and the loop's
+        # command never interleave, and a command that comes after the trip is refused.
+        self._write_lock = threading.Lock()
+        simulated = callable(getattr(rig, "now", None)) and callable(getattr(rig, "attach_watchdog", None))
+        self.watchdog = DeadlineWatchdog(self._watchdog_zero, limits.watchdog_periods * rig.period,
+                                         clock=rig.now if simulated else None, threaded=not simulated)
+        if simulated:
+            rig.attach_watchdog(self.watchdog)
+
+    def _watchdog_zero(self) -> None:
+        with self._write_lock:
+            self.last_output = np.zeros(2)
+            self.rig.write(self.last_output)
 
     def place(self, theta: np.ndarray | None, added_mass_g: int, message: str = "") -> None:
-        """Zero current, then :meth:`Rig.place`; re-arms the watchdog for a new run."""
+        """Zero current, then :meth:`Rig.place`; re-arms both watchdogs for a new run."""
+        self.watchdog.disarm()  # the operator takes as long as needed; nothing is commanded
         self.zero()
         self.rig.place(theta, added_mass_g, message)
         self.late_ticks = 0
         self.tripped = None
+        self.watchdog.arm()
 
     def zero(self) -> None:
         """Write zero current now."""
-        self.last_output = np.zeros(2)
-        self.rig.write(self.last_output)
+        with self._write_lock:
+            self.last_output = np.zeros(2)
+            self.rig.write(self.last_output)
 
     def _trip(self, reason: str, detail: str = "") -> None:
         # Zero first: whatever happens next, the drives get no current at the next clock.
@@ -95,6 +117,8 @@ class SafeRig:
         m = self.rig.read()
         self.tick = m.tick
         self.last_measurement = m
+        if self.watchdog.tripped:
+            self._trip("watchdog", self._watchdog_detail())
         if not m.finite():
             self._trip("nan_sensor", f"encoders={m.encoders.tolist()}, gyro_v={m.gyro_v.tolist()}")
         if np.max(np.abs(m.encoders[:2])) > self.limits.angle_limit:
@@ -110,16 +134,29 @@ class SafeRig:
         u = np.asarray(currents, float).reshape(-1)
         if u.shape != (2,) or not np.all(np.isfinite(u)):
             self._trip("nan_command", f"policy output {u.tolist()}")
-        self.last_output = np.clip(u, -self.limits.i_max, self.limits.i_max)
-        self.rig.write(self.last_output)
+        with self._write_lock:
+            tripped = self.watchdog.tripped
+            if not tripped:
+                self.last_output = np.clip(u, -self.limits.i_max, self.limits.i_max)
+                self.rig.write(self.last_output)
+                self.watchdog.kick()
+        if tripped:  # the command came too late: the drives stay at zero
+            self._trip("watchdog", self._watchdog_detail())
         return self.last_output
+
+    def _watchdog_detail(self) -> str:
+        w = self.watchdog
+        return (f"no write for {w.deadline + w.late_by:.3f} s, deadline {w.deadline:.3f} s "
+                f"({self.limits.watchdog_periods} periods); the drives were zeroed then")
 
     def stop(self) -> None:
         """Zero current and release the rig; never raises past logging."""
+        self.watchdog.disarm()
         try:
             self.zero()
         except Exception:  # the rig may already be broken; stop() still has to run
             log.exception("writing zero current failed")
+        self.watchdog.close()
         self.rig.stop()
 
 

@@ -23,6 +23,7 @@ from __future__ import annotations
 import dataclasses
 from collections import deque
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import scipy.optimize
@@ -31,6 +32,7 @@ from rwip.config.schema import RwipConfig
 from rwip.plant.params import PlantParams
 from rwip.plant.plant import Plant
 from rwip.plant.simulate import limit_currents
+from rwip.policies.base import Policy
 from rwip.rig.base import Measurement, body_rates, encoder_resolution
 from rwip.rig.config import RigConfig, SensorsSection, TwinSection
 
@@ -116,6 +118,8 @@ class DigitalTwin:
         self.lsb = 2 * sensors.ai_range / 2 ** twin.adc_bits
         self.applied: list[np.ndarray] = []
         self.stopped = False
+        self._watchdogs: list[Any] = []
+        self._missed = 0
         self.added_mass_g = 0
         self.params = truth
         self._x = np.zeros(6)
@@ -155,12 +159,45 @@ class DigitalTwin:
         self._reset_run(np.concatenate([th, np.zeros(4)]))
 
     def read(self) -> Measurement:
-        """Advance one period (except right after placement) and return the signals."""
+        """Advance one period (except right after placement) and return the signals;
+        ``late`` counts the sample clocks a slow controller let pass (:meth:`elapse`)."""
         if self._fresh:
             self._fresh = False
         else:
             self._advance()
         return self._measure()
+
+    # ------------------------------------------------------- simulated time
+    def now(self) -> float:
+        """Simulated time of the run, s (the clock of the rig's watchdog)."""
+        return self._tick * self.period
+
+    def attach_watchdog(self, watchdog: Any) -> None:
+        """Check ``watchdog`` (``check(now)``) at every sample clock that passes while a
+        controller computes (:meth:`elapse`): the twin's stand-in for the watchdog
+        thread of real hardware."""
+        self._watchdogs.append(watchdog)
+
+    def elapse(self, seconds: float) -> int:
+        """A controller computes for ``seconds`` of simulated time before its next write.
+
+        The plant keeps moving under the last current written (a DAC holds its value),
+        one whole period per passed sample clock, and every attached watchdog is checked
+        at each; a zero it writes reaches the plant through the same actuation delay as
+        any write. The clocks passed are reported as ``late`` by the next :meth:`read`.
+
+        Returns
+        -------
+        int
+            Sample clocks passed.
+        """
+        n = int(np.floor(seconds / self.period + 1e-9))
+        for _ in range(n):
+            self._advance()
+            self._missed += 1
+            for w in self._watchdogs:
+                w.check(self.now())
+        return n
 
     def write(self, currents: np.ndarray) -> None:
         """Currents (2,) A, applied after ``delay_steps`` ticks."""
@@ -193,6 +230,7 @@ class DigitalTwin:
         self._queue: deque[np.ndarray] = deque(np.zeros(2) for _ in range(self.cfg.delay_steps))
         self.applied = []
         self.stopped = False
+        self._missed = 0
 
     def _advance(self) -> None:
         self._queue.append(self._written.copy())
@@ -221,8 +259,43 @@ class DigitalTwin:
         volts = np.clip(np.round(volts / self.lsb) * self.lsb, -self.sensors.ai_range, self.sensors.ai_range)
         if self.faults.nan_gyro_tick is not None and k >= self.faults.nan_gyro_tick:
             volts = np.full(2, np.nan)
-        late = 1 if k in self.faults.late_ticks else 0
+        late = (1 if k in self.faults.late_ticks else 0) + self._missed
+        self._missed = 0
         return Measurement(tick=k, t=k * self.period, encoders=enc, gyro_v=volts, late=late, true_state=self._x.copy())
+
+
+class SlowController(Policy):
+    """A policy that computes for ``latency`` s of the twin's simulated time per call
+    (from call ``from_tick`` on): a slow or blocked controller, deterministic and
+    without real sleeping, for the watchdog's tests and for latency studies.
+
+    Parameters
+    ----------
+    inner : Policy
+        What it eventually answers.
+    twin : DigitalTwin
+        Whose clock the computation takes (:meth:`DigitalTwin.elapse`).
+    latency : float
+        s per call.
+    from_tick : int
+        Calls before this one are instantaneous.
+    """
+
+    def __init__(self, inner: Policy, twin: "DigitalTwin", latency: float, from_tick: int = 0) -> None:
+        self.inner, self.twin, self.latency, self.from_tick = inner, twin, float(latency), int(from_tick)
+        self.name = inner.name
+        self.calls = 0
+
+    def reset(self, batch: int) -> None:
+        super().reset(batch)
+        self.inner.reset(batch)
+        self.calls = 0
+
+    def act(self, x: np.ndarray) -> np.ndarray:
+        if self.calls >= self.from_tick:
+            self.twin.elapse(self.latency)
+        self.calls += 1
+        return self.inner.act(x)
 
 
 def gravity_margin(params: PlantParams) -> tuple[float, float]:
@@ -231,4 +304,4 @@ def gravity_margin(params: PlantParams) -> tuple[float, float]:
     return params.k1 - mgl, params.k2 - mgl
 
 
-__all__ = ["DigitalTwin", "Faults", "equilibrium", "gravity_margin"]
+__all__ = ["DigitalTwin", "Faults", "SlowController", "equilibrium", "gravity_margin"]
