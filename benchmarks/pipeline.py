@@ -45,8 +45,17 @@ def projected_s(stage: str, wall: float, metrics: dict, quick: dict, thesis: dic
         def work(c):
             job = c["train"]["jobs"][key]
             return (job["nominal"] + job["perturbed"]) * c["train"]["epochs"]
+
+        def labels(c):
+            a = c["train"]["aggregate"]
+            return a["rounds"] * a["rollouts"] * (c["ocp"]["horizon"] / c["ocp"]["dt"]) / a["label_every"]
+        rounds = (metrics.get("aggregation") or {}).values()
+        label = sum(r.get("label_wall_s", 0.0) for r in rounds)
         training = metrics.get("train_time_s", wall)
-        return wall - training + training * work(thesis) / work(quick)
+        scaled = training * work(thesis) / work(quick)
+        if label:
+            scaled += label * labels(thesis) / max(1.0, labels(quick))
+        return wall - training - label + scaled
     if name == "evaluate":
         mpc = sum(v.get("rollout_s", 0.0) for v in (metrics.get("mpc_timing") or {}).values())
         rest = wall - mpc
@@ -129,6 +138,12 @@ def main() -> None:
             rows.append(f"| {stage} | {t:.1f} | {p:.1f} |")
         else:
             rows.append(f"| {stage} | {t:.1f} |")
+    aggregation = []
+    for stage, m in stage_metrics.items():
+        for name, r in (m.get("aggregation") or {}).items():
+            aggregation.append(f"| {stage} {name.replace('_', ' ')} | {r['rollouts']} | {r['labels']} | "
+                               f"{r['label_failures']} | {r['label_solve_s']:.0f} | {r['label_wall_s']:.0f} | "
+                               f"{r['finetune_s']:.0f} | {r['settled']:.1%} |")
     whole = total if total is not None else sum(times.values())
     label = "whole `dvc repro` (incl. DVC and start-up)" if total is not None else "sum of these stages"
     rows.append(f"| **{label}** | **{whole:.0f}** |" + (f" **{projected:.0f}** |" if project else ""))
@@ -140,6 +155,11 @@ def main() -> None:
         "drive it; start-up, compilation, export and tracking kept as measured." if project else
         "Measured on this machine while other jobs shared its two cores (expect less on a quiet one).",
         *([args.note, ""] if args.note else [""]),
+        *(["Closed-loop aggregation (in the train stages above; `train.aggregate`): the expert's label solves "
+           "per round.", "",
+           "| round | rollouts | labels | failed | label solver time (s CPU) | label wall (s) | fine-tuning (s) | "
+           "rollouts settled by the round's model |", "|---|---|---|---|---|---|---|---|", *aggregation, ""]
+          if aggregation else []),
         "Goal (issue 'pipeline'): the whole thesis-scale `dvc repro` in ≤ 60 min on this 2-core machine.",
     ])
     update_section(f"pipeline_{args.scale}", md)

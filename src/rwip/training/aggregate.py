@@ -534,7 +534,7 @@ def aggregate_and_finetune(cfg: Any, name: str, net: Any, first: Any, train_w: A
         net.load_state_dict(result.best_state)
         history.extend({**h, "epoch": h["epoch"] + offset, "round": k} for h in result.history)
         info.update(kept_epoch=result.best_epoch, val_success=result.best_val_success,
-                    n_traj_aggregated=int(len(data.params)))
+                    n_traj_aggregated=int(len(data.params)), finetune_s=round(result.train_time_s, 2))
         rounds.append(info)
         write_summary(folder, rounds)
         log.info("train@%s: aggregation round %d: %d rollouts (%.0f %% settled), %d labels (%d failed), "

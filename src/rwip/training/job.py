@@ -161,6 +161,7 @@ def train_job(
     result: FitResult = fit(net, train_w, val_w, settings, checkpoint=out / CHECKPOINT,
                             config_hash=params_hash(identity), on_epoch=on_epoch, check=check)
     rounds: list[dict[str, Any]] = []
+    first_fit_s = result.train_time_s
     if job.aggregate and tc.aggregate.rounds > 0:
         net.load_state_dict(result.best_state)
         with dask_client(cfg.parallel) as client:
@@ -214,7 +215,9 @@ def train_job(
         "n_traj_perturbed": int(np.sum(data.source == "perturbed")),
         "n_samples_train": len(train_w),
         "mode": net.mode,
-        "train_time_s": round(result.train_time_s, 3),
+        # The first fit and every round's fine-tuning (epochs run in this call).
+        "train_time_s": round(first_fit_s + sum(r["finetune_s"] for r in rounds), 3),
+        "aggregation_s": round(sum(r["rollout_s"] + r["label_wall_s"] + r["finetune_s"] for r in rounds), 3),
         "samples_per_s": round(result.samples_per_s, 1),
         "export_time_s": round(export_s, 3),
         "parity_onnx": meta["parity_onnx"],
