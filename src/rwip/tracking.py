@@ -115,8 +115,12 @@ class Tracker:
     Use as ``with Tracker.start(cfg, stage, key, root, params) as tr: tr.log_metrics(...)``.
     """
 
-    def __init__(self, mlflow_module: Any | None) -> None:
+    #: The alias of the registered model version the pipeline serves (``models:/<name>@pipeline``).
+    PIPELINE_ALIAS = "pipeline"
+
+    def __init__(self, mlflow_module: Any | None, pipeline: bool = False) -> None:
         self.mlflow = mlflow_module
+        self.pipeline = pipeline
 
     @property
     def active(self) -> bool:
@@ -125,8 +129,10 @@ class Tracker:
     @classmethod
     @contextlib.contextmanager
     def start(
-        cls, cfg: Any, stage: str, key: str | None, root: Path, params: Mapping[str, Any]
+        cls, cfg: Any, stage: str, key: str | None, root: Path, params: Mapping[str, Any], pipeline: bool = False
     ) -> Iterator["Tracker"]:
+        """``pipeline``: the run writes the project's tracked outputs (``dvc repro``, ``dvc
+        exp run``): only such runs move the registered models' ``@pipeline`` alias."""
         if not cfg.tracking.enabled:
             yield cls(None)
             return
@@ -157,9 +163,12 @@ class Tracker:
             "rwip.pipeline": os.environ.get("RWIP_PIPELINE_ID")
             or f"{commit[:10]}-{params_hash({k: v for k, v in params.items() if k != 'key'})}",
             "rwip.scale": str(getattr(cfg, "scale_name", "")),
+            "rwip.run_kind": "pipeline" if pipeline else "by_hand",
+            # DVC names each `dvc exp run` (and queued) experiment in the environment.
+            "rwip.dvc_exp": os.environ.get("DVC_EXP_NAME", ""),
         }
         run = mlflow.start_run(run_name=name, tags=tags)
-        tracker = cls(mlflow)
+        tracker = cls(mlflow, pipeline=pipeline)
         status = "FAILED"
         try:
             flat = flatten(params)
@@ -237,9 +246,21 @@ class Tracker:
         signature = ModelSignature(inputs=spec(example, dynamic_axes), outputs=spec(with_out, out_axes))
         # Naming the requirements spares MLflow a ~17 s subprocess that infers them.
         requirements = [f"torch=={torch.__version__.split('+')[0]}", f"mlflow=={self.mlflow.__version__}"]
+        logged: list[Any] = []
         self._guard(
-            "log_model", mlflow.pytorch.log_model,
-            model, name="model", signature=signature, input_example=example,
+            "log_model", lambda **kw: logged.append(mlflow.pytorch.log_model(**kw)),
+            pytorch_model=model, name="model", signature=signature, input_example=example,
             registered_model_name=name, pip_requirements=requirements,
             serialization_format="pickle", code_paths=[str(Path(__file__).parent)],
         )
+        version = getattr(logged[0], "registered_model_version", None) if logged else None
+        if version is None or not self.active:
+            return
+        client = self.mlflow.MlflowClient()
+        kind = "pipeline" if self.pipeline else "by_hand"
+        self._guard("set_model_version_tag", client.set_model_version_tag, name, str(version), "rwip.run_kind", kind)
+        if self.pipeline:
+            # Hand runs and multiruns register versions too; only a stage run of the
+            # pipeline moves what `models:/<name>@pipeline` serves.
+            self._guard("set_registered_model_alias", client.set_registered_model_alias, name,
+                        self.PIPELINE_ALIAS, str(version))

@@ -206,6 +206,22 @@ def test_stage_logs_epochs_and_registers_the_model_in_mlflow(root, tmp_path, mon
     assert sorted(m.step for m in history) == [1, 2]
     versions = client.search_model_versions("name='rwip-fnn_nominal'")
     assert len(versions) == 1 and versions[0].run_id == run_info.info.run_id
+    assert run_info.data.tags["rwip.run_kind"] == "by_hand" and versions[0].tags["rwip.run_kind"] == "by_hand"
+    # Only a pipeline run (writing the tracked folders) moves @pipeline; a later hand run
+    # registers a newer version but leaves the alias where the pipeline put it.
+    import shutil
+
+    project = tmp_path / "project"
+    shutil.copytree(root / "data", project / "data")
+    monkeypatch.setenv("DVC_EXP_NAME", "lean-pump")
+    execute("train", run, raw, Paths.tracked(project))
+    served = client.get_model_version_by_alias("rwip-fnn_nominal", "pipeline")
+    assert int(served.version) == 2 and served.tags["rwip.run_kind"] == "pipeline"
+    assert client.get_run(served.run_id).data.tags["rwip.dvc_exp"] == "lean-pump"
+    monkeypatch.delenv("DVC_EXP_NAME")
+    execute("train", run, raw, Paths(root, tmp_path / "again"))
+    assert len(client.search_model_versions("name='rwip-fnn_nominal'")) == 3
+    assert int(client.get_model_version_by_alias("rwip-fnn_nominal", "pipeline").version) == 2
 
 
 @pytest.mark.slow

@@ -86,7 +86,9 @@ def execute(
     key = cfg.key
     ctx = StageContext(cfg=cfg, raw=raw, stage=stage, key=key, paths=paths)
     t0 = time.perf_counter()
-    with Tracker.start(cfg, stage, key, paths.read_root, raw) as tracker:
+    # Writing the tracked folders is what a pipeline run does (DVC, or --config-name params).
+    pipeline = paths.write_root == paths.read_root
+    with Tracker.start(cfg, stage, key, paths.read_root, raw, pipeline=pipeline) as tracker:
         ctx.tracker = tracker
         metrics = run(ctx)
         metrics = {**metrics, "wall_time_s": round(time.perf_counter() - t0, 3)}
