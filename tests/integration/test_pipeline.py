@@ -168,3 +168,28 @@ def test_report_leads_with_the_robustness_benchmark_and_quotes_its_numbers(pipel
         assert sentence in md
     ceiling = json.loads((pipeline / "data" / "ceiling" / "metrics.json").read_text())
     assert ceiling["n"] == ceiling["achievable"] + ceiling["infeasible"] + ceiling["undecided"] > 0
+
+
+def _chromium() -> str | None:
+    import shutil
+
+    return next((p for p in (shutil.which(n) for n in ("chromium", "chromium-browser", "google-chrome")) if p), None)
+
+
+@pytest.mark.skipif(_chromium() is None, reason="no headless Chromium on this machine")
+def test_dvc_plots_render_offline_in_headless_chromium(pipeline, tmp_path):
+    """`dvc plots show` writes a page that needs no network: every vega plot draws its marks."""
+    sh(["dvc", "plots", "show", "-o", str(tmp_path / "plots")], pipeline)
+    page = (tmp_path / "plots" / "index.html").read_text()
+    assert "cdn.jsdelivr" not in page and not re.search(r"<script[^>]+src=", page)
+    n_vega = page.count("vegaEmbed(")
+    assert n_vega >= 4  # the training curves and the evaluation plots
+    # --dump-dom prints the DOM after the scripts ran; no network for the browser at all.
+    res = subprocess.run(
+        [_chromium(), "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run", "--proxy-server=127.0.0.1:9",
+         "--virtual-time-budget=20000", "--dump-dom", (tmp_path / "plots" / "index.html").as_uri()],
+        capture_output=True, text=True, timeout=180)
+    dom = res.stdout
+    # vega-embed's canvas renderer draws into <canvas class="marks">, one per plot.
+    drawn = len(re.findall(r'<canvas[^>]*class="marks"', dom)) + len(re.findall(r'<svg[^>]*class="marks"', dom))
+    assert drawn == n_vega, (drawn, n_vega, res.stderr[-2000:])

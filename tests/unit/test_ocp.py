@@ -107,6 +107,39 @@ def _finite_horizon_lqr_value(problem: OcpProblem, params: PlantParams, x0: np.n
     return float(x0 @ p @ x0)
 
 
+def test_the_terminal_weight_removes_the_end_arcs_of_the_finite_horizon_feedback(nominal):
+    """The reason for train.drop_final, on the plant's linearisation: the finite-horizon
+    Riccati gain of the thesis's 4 s problem collapses over its last second (the end
+    arcs the networks imitated); started from the stabilising expert's terminal P it is
+    the stationary LQR gain at every step (to the RK4-vs-ZOH discretisation)."""
+    from rwip.policies.base import lqr_gain
+    from rwip.plant import Plant as NumericPlant
+
+    c = compose(["plant.source=config"])
+    problem = OcpProblem.from_config(c.ocp)
+    F = Plant.casadi_rk4(problem.substeps)
+    x, u = ca.SX.sym("x", 6), ca.SX.sym("u", 2)
+    jac = ca.Function("j", [x, u], [ca.jacobian(F(x, u, nominal.to_vector(), problem.dt), v) for v in (x, u)])
+    a, b = (np.array(m) for m in jac(np.zeros(6), np.zeros(2)))
+    q, r = problem.dt * np.diag(problem.Q), problem.dt * np.diag(problem.R)
+    k_inf, p_inf = lqr_gain(*NumericPlant(nominal).linearize(), q, r, problem.dt)
+
+    def gains(p_terminal):
+        p, out = p_terminal, []
+        for _ in range(problem.n_steps):
+            k = np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a)
+            p = q + a.T @ p @ (a - b @ k)
+            out.append(k)
+        return np.array(out[::-1])  # out[k]: the gain applied at step k
+
+    dev = lambda ks: np.linalg.norm(ks - k_inf, axis=(1, 2)) / np.linalg.norm(k_inf)  # noqa: E731
+    thesis, stabilising = dev(gains(q)), dev(gains(p_inf))
+    last_second = slice(problem.n_steps - 100, problem.n_steps)
+    assert thesis[:100].max() < 1e-3 and thesis[last_second].max() > 0.5  # end arcs
+    assert np.linalg.norm(gains(q)[-1]) < 0.1 * np.linalg.norm(k_inf)  # the feedback collapses
+    assert stabilising.max() < 1e-2  # no end arcs: the stationary law throughout
+
+
 def test_tiny_initial_state_cost_is_the_finite_horizon_lqr_cost(problem, nominal):
     x0 = 1e-4 * np.array([1.0, -1.0, 2.0, 1.0, 50.0, -50.0])
     # The cost is ~1e-4 here: scale the objective up so tol acts on it as on the thesis's.
