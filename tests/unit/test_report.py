@@ -342,3 +342,15 @@ def test_render_keeps_code_spans_and_points_at_outside_figures(tmp_path):
     assert "![Fig](../../data/f.png)" in md.read_text()
     html = page.read_text()
     assert "<code>wall_time_s</code>" in html and "<i>this</i>" in html
+
+
+def test_methods_name_the_expert_that_made_the_data_and_the_aggregation():
+    from rwip.config import compose
+    from rwip.report.methods import methods_text
+
+    default = methods_text(compose(["plant.source=config"]))
+    assert "the stabilising expert, `ocp.terminal: lqr`" in default
+    assert "**Closed-loop aggregation** (`train.aggregate`, `lstm_robust`): 2 round(s) of 200 rollouts" in default
+    thesis = methods_text(compose(["plant.source=config", "ocp=thesis_4s", "train.aggregate.rounds=0"]))
+    assert "the thesis's exact problem, `ocp.terminal: none`" in thesis and "stabilising" not in thesis
+    assert "**Closed-loop aggregation** (`train.aggregate`): off." in thesis
