@@ -4,6 +4,7 @@ client reads it back; a headless browser finds the runs in the rendered UI."""
 from __future__ import annotations
 
 import shutil
+import signal
 import subprocess
 
 import pytest
@@ -95,3 +96,51 @@ def test_mlflow_ui_shows_the_runs_in_a_headless_browser(trained_against_server, 
             break
     assert "MLflow" in dom, dom[:500]
     assert "train@fnn_nominal" in dom, "run name not found in the rendered MLflow UI"
+
+
+def test_a_server_that_dies_in_the_middle_of_a_stage_costs_the_stage_nothing(tmp_path):
+    """Measured fault: the tracking server is killed while a stage logs to it. The stage
+    warns once, goes on without MLflow, finishes and writes its outputs and metrics."""
+    import json
+    import os
+    import sys
+    import time
+    from pathlib import Path
+
+    from mlflow.tracking import MlflowClient
+
+    from .conftest import start_mlflow_server, stop_mlflow_server
+
+    repo = Path(__file__).resolve().parents[2]
+    project = tmp_path / "project"
+    shutil.copytree(repo / "conf", project / "conf")
+    cfg = compose(TINY)
+    x, u, p = lqr_rollouts(cfg, 8, 0.5, seed=0)
+    write_clean_set(project / "data/clean/nominal", x, u, p, cfg.ocp.dt)
+    x, u, p = lqr_rollouts(cfg, 4, 0.5, seed=1, perturbed=True)
+    write_clean_set(project / "data/clean/perturbed", x, u, p, cfg.ocp.dt, first_id=100)
+    server, url = start_mlflow_server(tmp_path / "server")
+    env = {**os.environ, "RWIP_ROOT": str(project), "MLFLOW_TRACKING_URI": url, "RWIP_TQDM_DISABLE": "1"}
+    cmd = [sys.executable, "-m", "rwip.stages.train", *TINY, "key=fnn_nominal", "tracking.experiment=dies",
+           "train.epochs=4000", "train.select.patience=0", "train.select.every=50"]
+    proc = subprocess.Popen(cmd, cwd=project, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        client, steps, deadline = MlflowClient(url), 0, time.monotonic() + 180
+        while steps < 20 and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.5)
+            exp = client.get_experiment_by_name("dies")
+            runs = client.search_runs([exp.experiment_id]) if exp else []
+            steps = len(client.get_metric_history(runs[0].info.run_id, "val_loss")) if runs else 0
+        assert steps >= 20 and proc.poll() is None, "the stage must still be running when the server dies"
+    finally:
+        stop_mlflow_server(server, signal.SIGKILL)
+    killed = time.monotonic()
+    out, _ = proc.communicate(timeout=600)
+    after = time.monotonic() - killed
+    assert proc.returncode == 0, out[-3000:]
+    assert out.count("the stage goes on without MLflow") == 1, out[-3000:]
+    (metrics_file,) = project.glob("outputs/*/*/models/fnn_nominal/metrics.json")
+    metrics = json.loads(metrics_file.read_text())
+    assert metrics["epochs"] == 4000
+    assert (metrics_file.parent / "policy.onnx").exists()
+    print(f"server killed after {steps} logged epochs; the stage finished {after:.1f} s later")
