@@ -54,6 +54,8 @@ ocp:
   compile: true
   guess: lqr
   fallback: exact
+  window_box: false
+  window_tighten: 0.98
 sampling:
   seed: 20240601
   theta_max: 0.7853981633974483

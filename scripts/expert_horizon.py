@@ -1,13 +1,18 @@
 """How often the OCP expert itself settles, by horizon, against the achievable ceiling.
 
-    python scripts/expert_horizon.py --n 100 --experts 4 4:lqr 6 8 [--set perturbed]
+    python scripts/expert_horizon.py --n 100 --experts 4 4:lqr 6:lqr 4:lqr:box [--set perturbed] [--plant config]
 
 For the first ``--n`` states of a random-protocol set (``conf/robustness``: unfiltered,
 uniform in the sampling box, each on its own plant) it solves the data's OCP for each
-expert — ``H`` (horizon H s, the thesis's cost) or ``H:lqr`` (horizon H s, the final
-state weighted by the plant's own Riccati cost-to-go, ``ocp.terminal=lqr``) — keeps the
-first ``ocp.horizon`` seconds of the optimum (what data generation would imitate), and
-checks the success criterion on that part's final window.
+expert — ``H`` (horizon H s, the thesis's cost), ``H:lqr`` (horizon H s, the final
+state weighted by the plant's own Riccati cost-to-go, ``ocp.terminal=lqr``), either with
+``:box`` (the success criterion's final window imposed as bounds, as the ceiling does,
+tightened by ``robustness.ceiling.tighten``; H = ``ocp.horizon`` only) — keeps the first ``ocp.horizon`` seconds
+of the optimum (what data generation would imitate), and checks the success criterion
+on that part's final window. The nominal plant is the identified one
+(``data/identify/plant.yaml``, as the pipeline uses it) unless ``--plant config`` (the
+CAD values of ``conf/plant``): changed plants are scaled from it, so the choice matters
+(the identified k2 is 4 % softer).
 The ceiling (the window-constrained OCP, ``rwip.evaluation.ceiling``) is solved on the
 same states. Printed per horizon: the settled fraction with its Wilson interval, the
 agreement with the ceiling's verdicts, and the median solve time. This measures the
@@ -29,9 +34,13 @@ from rwip.evaluation.success import is_success
 from rwip.ocp import OcpProblem, build_solver
 
 
-def main(n: int, experts: list[str], set_name: str, overrides: list[str]) -> None:
-    cfg = compose(["plant.source=config", f"robustness.random.n={n}", f"robustness.ceiling.random_n={n}", *overrides])
-    nominal = cfg.plant.params.to_params()
+def main(n: int, experts: list[str], set_name: str, plant: str, overrides: list[str]) -> None:
+    from rwip.config import load_plant_params
+    from rwip.paths import Paths
+
+    cfg = compose([*(["plant.source=config"] if plant == "config" else []), f"robustness.random.n={n}",
+                   f"robustness.ceiling.random_n={n}", *overrides])
+    nominal = load_plant_params(cfg, Paths.tracked())
     group = next(g for g in random_groups(cfg.robustness, cfg.sampling, nominal, cfg.plant.mass_holder_height)
                  if g.name == set_name)
     spec = ceiling_spec(cfg, [group])
@@ -43,21 +52,26 @@ def main(n: int, experts: list[str], set_name: str, overrides: list[str]) -> Non
           f"solve time median {ceiling['solve_time'].median():.2f} s")
     keep = cfg.ocp.n_steps
     for expert in experts:
-        h_text, _, terminal = expert.partition(":")
-        h = float(h_text)
-        problem = OcpProblem.from_config(cfg.ocp, horizon=h, terminal=terminal or "none")
+        parts = expert.split(":")
+        h = float(parts[0])
+        terminal = "lqr" if "lqr" in parts[1:] else "none"
+        boxed = "box" in parts[1:]
+        problem = OcpProblem.from_config(cfg.ocp, horizon=h, terminal=terminal)
         solver = build_solver(problem, cfg.ocp)
+        if boxed and abs(h - cfg.ocp.horizon) > 1e-9:
+            raise SystemExit(f"{expert}: the window box is the final window of the horizon; use H = {cfg.ocp.horizon:g}")
+        box = spec.box
         ok, times, conv = [], [], []
         for x0, p in zip(group.x0, group.params):
             t0 = time.perf_counter()
-            res = solver.solve(x0, p)
+            res = solver.solve(x0, p, box=box if boxed else None)
             times.append(time.perf_counter() - t0)
             conv.append(res.success)
             ok.append(bool(is_success(res.x[: keep + 1], cfg.ocp.dt, cfg.evaluate.success)))
         ok = np.array(ok)
         lo, hi = wilson_interval(int(ok.sum()), n)
         agree = float((ok == ach).mean())
-        print(f"horizon {h:g} s, terminal {problem.terminal} (first {cfg.ocp.horizon:g} s kept): settles {ok.mean():.1%} [{lo:.1%}, {hi:.1%}], "
+        print(f"horizon {h:g} s, terminal {problem.terminal}{', window box' if boxed else ''} (first {cfg.ocp.horizon:g} s kept): settles {ok.mean():.1%} [{lo:.1%}, {hi:.1%}], "
               f"agrees with the ceiling on {agree:.1%} of states, settles where not achievable: "
               f"{int((ok & ~ach).sum())}, converged {np.mean(conv):.1%}, solve time median {np.median(times):.2f} s "
               f"p90 {np.percentile(times, 90):.2f} s")
@@ -66,9 +80,11 @@ def main(n: int, experts: list[str], set_name: str, overrides: list[str]) -> Non
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=100)
-    ap.add_argument("--experts", nargs="+", default=["4", "4:lqr", "6", "8"],
-                    help="H (horizon in s) or H:lqr (with the Riccati terminal weight)")
+    ap.add_argument("--experts", nargs="+", default=["4", "4:lqr", "6:lqr", "4:lqr:box"],
+                    help="H (horizon in s), H:lqr (with the Riccati terminal weight), either with :box")
     ap.add_argument("--set", default="perturbed", choices=["nominal", "perturbed"])
+    ap.add_argument("--plant", default="identified", choices=["identified", "config"],
+                    help="nominal plant: data/identify/plant.yaml (the pipeline's) or conf/plant's CAD values")
     ap.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. sampling.seed=1")
     a = ap.parse_args()
-    main(a.n, a.experts, a.set, a.overrides)
+    main(a.n, a.experts, a.set, a.plant, a.overrides)

@@ -15,3 +15,5 @@ max_cpu_time: 120.0 # s per solve
 compile: true       # compile the NLP functions to a shared library
 guess: lqr          # lqr | zero
 fallback: exact      # ipopt_gn: a solve not converged in 100 iterations is finished with the exact Hessian
+window_box: false   # true: the data's optimum must settle in filter.final's window (as bounds), where it can
+window_tighten: 0.98 # the bounds are 98 % of filter.final's

@@ -15,6 +15,7 @@ from rwip.config import compose
 from rwip.config.load import compose_dict
 from rwip.data.windows import SequenceSet, WindowSet
 from rwip.evaluation.rollout import RolloutSettings
+from rwip.ocp.generate import solver_settings
 from rwip.ocp.problem import OcpProblem
 from rwip.ocp.solver import cached_solver
 from rwip.paths import Paths
@@ -52,9 +53,7 @@ def net(cfg):
 
 def _spec(cfg, net, k=1):
     problem = OcpProblem.from_config(cfg.ocp)
-    solver = {"solver": cfg.ocp.solver, "tol": cfg.ocp.tol, "max_iter": cfg.ocp.max_iter,
-              "max_cpu_time": cfg.ocp.max_cpu_time, "compile": cfg.ocp.compile, "guess": cfg.ocp.guess,
-              "fallback": cfg.ocp.fallback}
+    solver = solver_settings(cfg.ocp)
     return RoundSpec(job="lstm_robust", round_k=k, net=net_hash(net), agg=cfg.train.aggregate.model_dump(),
                      box=(cfg.sampling.theta_max, cfg.sampling.thetadot_max, cfg.sampling.phidot_max),
                      problem=problem, solver=solver, rollout=repr(RolloutSettings.from_config(cfg)))

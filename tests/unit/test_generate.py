@@ -3,6 +3,8 @@ and the generate/filter stages end to end on a shrunken configuration."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -13,7 +15,7 @@ from rwip.data.shards import ShardStore, shard_ranges
 from rwip.data.split import TEST_META, TEST_STEPS, TRAIN_META, TRAIN_STEPS
 from rwip.data.trajectories import PARAM_COLUMNS, X0_COLUMNS, DataError, read_parquet
 from rwip.ocp import OcpProblem
-from rwip.ocp.generate import GenerateSpec, generate_set
+from rwip.ocp.generate import GenerateSpec, generate_set, solver_settings
 from rwip.ocp.sampling import sample_trajectory
 from rwip.paths import Paths
 from rwip.stages import filter as filter_stage
@@ -36,7 +38,7 @@ def cfg():
 def _spec(cfg, set_name="perturbed"):
     return GenerateSpec(
         set_name=set_name, n=cfg.sampling.sets[set_name].n, shard_size=cfg.sampling.shard_size,
-        problem=OcpProblem.from_config(cfg.ocp), solver=generate_stage.solver_settings(cfg.ocp),
+        problem=OcpProblem.from_config(cfg.ocp), solver=solver_settings(cfg.ocp),
         sampling=cfg.sampling, nominal=cfg.plant.params.to_params(), holder_height=cfg.plant.mass_holder_height,
     )
 
@@ -205,3 +207,25 @@ def test_stage_rejects_an_unknown_set(tmp_path):
     raw = compose_dict(SMALL + ["key=bogus"])
     with pytest.raises(ConfigError, match="key"):
         execute("generate", generate_stage.run, raw, Paths(tmp_path, tmp_path))
+
+
+def test_a_window_box_expert_is_its_own_configuration_and_says_which_optima_are_bounded(tmp_path):
+    from rwip.ocp.generate import expert_box
+
+    plain = _spec(compose(SMALL))
+    assert "window_box" not in plain.manifest()  # data made before the option keep their manifest
+    # 4 s: from the whole sampling box a 1 s problem cannot settle, a 4 s one can.
+    boxed_cfg = compose(SMALL + ["ocp.window_box=true", "ocp.horizon=4.0", "sampling.sets.perturbed.n=4"])
+    boxed = dataclasses.replace(_spec(boxed_cfg), box=expert_box(boxed_cfg))
+    assert boxed.manifest()["window_box"]["tighten"] == 0.98
+    assert ShardStore.fingerprint(boxed.manifest()) != ShardStore.fingerprint(plain.manifest())
+    report = generate_set(boxed, ShardStore(tmp_path / "boxed"), progress=False)
+    meta = report.meta
+    assert meta["boxed"].dtype == bool and meta["boxed"].any()
+    steps, _ = ShardStore(tmp_path / "boxed").read()
+    from rwip.data.trajectories import to_arrays
+    from rwip.evaluation.success import is_success
+
+    _, x, _ = to_arrays(steps)
+    ok = is_success(x, boxed_cfg.ocp.dt, boxed_cfg.evaluate.success)
+    assert ok[meta["boxed"].to_numpy()].all()  # a bounded optimum settles by construction

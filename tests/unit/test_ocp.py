@@ -78,6 +78,37 @@ def test_the_stabilising_expert_settles_where_the_thesis_ocp_drifts_off(cfg, nom
     assert (~settled["thesis_4s"]).sum() >= 2, settled
 
 
+def test_the_window_box_expert_settles_where_the_terminal_weight_alone_is_too_slow(cfg, nominal):
+    """Mass 0.3, springs 0.8 (the training box's softest, heaviest corner, on which the
+    stabilising expert's feedback is slow): with ocp.window_box the data's optimum meets
+    filter.final's window wherever the bounded problem is feasible, and it costs little
+    more; without it some optima are still outside the window at 3.5 s."""
+    from rwip.evaluation.success import is_success
+    from rwip.ocp.generate import expert_box, solve_expert
+
+    plant = nominal.perturbed(0.3, 0.8, 1.0, holder_height=cfg.plant.mass_holder_height).to_vector()
+    rng = np.random.default_rng(3)
+    hi = np.array([cfg.sampling.theta_max] * 2 + [cfg.sampling.thetadot_max] * 2 + [cfg.sampling.phidot_max] * 2)
+    x0s = rng.uniform(-hi, hi, size=(10, 6))
+    c = compose(["ocp.window_box=true"])
+    box = expert_box(c)
+    assert box is not None and expert_box(compose([])) is None
+    solver = build_solver(OcpProblem.from_config(c.ocp), c.ocp)
+    plain, boxed, used, costs = [], [], [], []
+    for x0 in x0s:
+        free = solver.solve(x0, plant)
+        res, was_boxed = solve_expert(solver, x0, plant, box)
+        plain.append(free.x)
+        boxed.append(res.x)
+        used.append(was_boxed)
+        costs.append(res.cost / free.cost)
+    crit = c.evaluate.success
+    settled_plain, settled_boxed = is_success(np.stack(plain), 0.01, crit), is_success(np.stack(boxed), 0.01, crit)
+    assert settled_boxed[np.array(used)].all() and np.mean(used) >= 0.9
+    assert settled_boxed.sum() > settled_plain.sum()
+    assert max(costs) < 1.1  # the cost is the same function; bounds cost a little more
+
+
 def test_optimum_agrees_with_a_second_transcription(problem, nominal):
     # Fast path: interleaved multiple shooting, Gauss-Newton Hessian, compiled C, LQR
     # guess. Second: CasADi Opti (x0 a decision variable with an equality), exact

@@ -92,6 +92,9 @@ class OcpSection(_Section):
     fallback: Literal["exact", "none"] = "exact"  # ipopt_gn: retry failed solves with the exact Hessian
     terminal: Literal["none", "lqr"] = Field(description="none: the thesis's cost; lqr: the final state weighted "
                                                          "by the plant's own Riccati cost-to-go")
+    window_box: bool = Field(description="data generation and aggregation labels solve with filter.final's window "
+                                         "as state bounds where that is feasible (the unbounded optimum elsewhere)")
+    window_tighten: float = Field(gt=0.5, le=1.0, description="factor on filter.final's bounds inside the OCP")
 
     @model_validator(mode="after")
     def _grid(self) -> "OcpSection":

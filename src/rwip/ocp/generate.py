@@ -9,6 +9,7 @@ them atomically. Results depend only on the configuration and the trajectory ids
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from dataclasses import dataclass, field
@@ -19,7 +20,7 @@ import pandas as pd
 
 from rwip.data.shards import ShardStore, shard_ranges
 from rwip.data.trajectories import PARAM_COLUMNS, X0_COLUMNS, steps_frame
-from rwip.ocp.problem import OcpProblem
+from rwip.ocp.problem import OcpProblem, WindowBox
 from rwip.ocp.sampling import Sample, sample_set
 from rwip.ocp.solver import cached_solver
 from rwip.parallel import map_tasks
@@ -32,6 +33,44 @@ META_COLUMNS: tuple[str, ...] = (
     "traj_id", "mass_frac", "spring_scale", "friction_scale", "status", "success", "iterations",
     "solve_time", "cost", "constraint_violation", "fallback",
 )
+
+
+#: Largest shooting gap or bound violation of a boxed solution that is used as one.
+BOX_GAP_TOL = 1e-5
+
+
+def solver_settings(ocp: Any, **override: Any) -> dict[str, Any]:
+    """The solver settings of ``cfg.ocp`` as plain data (shipped to Dask workers)."""
+    settings = {"solver": ocp.solver, "tol": ocp.tol, "max_iter": ocp.max_iter, "max_cpu_time": ocp.max_cpu_time,
+                "compile": ocp.compile, "guess": ocp.guess, "fallback": ocp.fallback}
+    settings.update(override)
+    return settings
+
+
+def expert_box(cfg: Any) -> WindowBox | None:
+    """The window the data's optimum must settle in (``ocp.window_box``), or None."""
+    if not cfg.ocp.window_box:
+        return None
+    f = cfg.filter.final
+    return WindowBox(f.window, f.theta_max, f.thetadot_max, tighten=cfg.ocp.window_tighten, key="ocp.window_box")
+
+
+def solve_expert(solver: Any, x0: np.ndarray, params: np.ndarray, box: WindowBox | None = None,
+                 guess: Any = None) -> tuple[Any, bool]:
+    """The expert's optimum from ``x0`` on ``params``: with ``box``, the window-bounded
+    optimum where it converges with its bounds and gaps met, else the unbounded one.
+
+    Returns
+    -------
+    result : OcpResult
+    boxed : bool
+        Whether the bounded optimum was used.
+    """
+    if box is not None:
+        res = solver.solve(x0, params, guess=guess, box=box)
+        if res.success and res.constraint_violation <= BOX_GAP_TOL:
+            return res, True
+    return solver.solve(x0, params, guess=guess), False
 
 
 @dataclass(frozen=True)
@@ -65,21 +104,25 @@ class GenerateSpec:
     sampling: Any
     nominal: PlantParams
     holder_height: float
+    box: WindowBox | None = None
 
     def manifest(self) -> dict[str, Any]:
         """What the shards depend on (not the worker count, not the scheduler)."""
         sampling = self.sampling.model_dump() if hasattr(self.sampling, "model_dump") else dict(self.sampling)
         # Only this set's entry: resizing another set must not invalidate these shards.
         sampling["sets"] = {self.set_name: sampling["sets"][self.set_name]}
-        return {
+        out = {
             "set": self.set_name, "n": self.n, "shard_size": self.shard_size,
             "problem": list(self.problem.key()), "solver": self.solver, "sampling": sampling,
             "nominal": self.nominal.to_vector().tolist(), "holder_height": self.holder_height,
         }
+        if self.box is not None:  # absent without a box: data made before the option keep their manifest
+            out["window_box"] = dataclasses.asdict(self.box)
+        return out
 
 
-def solve_shard(index: int, problem: OcpProblem, solver_settings: dict, samples: Sequence[Sample]
-                ) -> tuple[int, pd.DataFrame, pd.DataFrame]:
+def solve_shard(index: int, problem: OcpProblem, solver_settings: dict, samples: Sequence[Sample],
+                box: WindowBox | None = None) -> tuple[int, pd.DataFrame, pd.DataFrame]:
     """Solve the trajectories of one shard (runs in a Dask worker or in-process).
 
     Returns
@@ -89,7 +132,8 @@ def solve_shard(index: int, problem: OcpProblem, solver_settings: dict, samples:
         Steps table of the shard's trajectories (failed ones included: the filter
         stage decides).
     meta : DataFrame
-        One row per trajectory: :data:`META_COLUMNS`, ``x0_*``, ``p_*``.
+        One row per trajectory: :data:`META_COLUMNS`, ``x0_*``, ``p_*`` (and ``boxed``
+        with a window box: whether the bounded optimum was kept).
     """
     # The exact-Hessian fallback is built lazily (on a worker's first failed solve,
     # ~1 in 100): the client has compiled its library already, loading costs seconds.
@@ -99,7 +143,7 @@ def solve_shard(index: int, problem: OcpProblem, solver_settings: dict, samples:
     us = np.empty((len(samples), n, 2))
     rows = []
     for j, s in enumerate(samples):
-        res = solver.solve(s.x0, s.params)
+        res, boxed = solve_expert(solver, s.x0, s.params, box)
         xs[j], us[j] = res.x, res.u
         row = {
             "traj_id": s.traj_id, "mass_frac": s.mass_frac, "spring_scale": s.spring_scale,
@@ -109,6 +153,8 @@ def solve_shard(index: int, problem: OcpProblem, solver_settings: dict, samples:
         }
         row.update(zip(X0_COLUMNS, s.x0.tolist()))
         row.update(zip(PARAM_COLUMNS, s.params.tolist()))
+        if box is not None:
+            row["boxed"] = boxed
         rows.append(row)
     meta = pd.DataFrame(rows)
     meta["traj_id"] = meta["traj_id"].astype("int64")
@@ -245,7 +291,7 @@ def _generate_locked(spec: GenerateSpec, store: ShardStore, client: Any | None, 
             on_shard(index, meta)
 
     fingerprint = store.fingerprint(spec.manifest())
-    work = ((f"ocp-{spec.set_name}-{i}-{fingerprint}", (i, spec.problem, spec.solver, samples))
+    work = ((f"ocp-{spec.set_name}-{i}-{fingerprint}", (i, spec.problem, spec.solver, samples, spec.box))
             for i, samples in tasks())
     try:
         map_tasks(solve_shard, work, lambda out: handle(*out), client, max_results=max_shards)

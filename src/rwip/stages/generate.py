@@ -19,7 +19,7 @@ from typing import Any
 from rwip.config import ConfigError, load_plant_params
 from rwip.data.shards import ShardStore
 from rwip.ocp import OcpProblem, build_solver
-from rwip.ocp.generate import GenerateSpec, generate_set
+from rwip.ocp.generate import GenerateSpec, expert_box, generate_set, solver_settings
 from rwip.parallel import dask_client
 from rwip.stages._app import StageContext, launch
 
@@ -38,18 +38,12 @@ def set_name(ctx: StageContext) -> str:
     return key
 
 
-def solver_settings(ocp: Any) -> dict[str, Any]:
-    """The solver settings of ``cfg.ocp`` as plain data (shipped to Dask workers)."""
-    return {"solver": ocp.solver, "tol": ocp.tol, "max_iter": ocp.max_iter, "max_cpu_time": ocp.max_cpu_time,
-            "compile": ocp.compile, "guess": ocp.guess, "fallback": ocp.fallback}
-
-
 def generate_spec(cfg: Any, paths: Any, name: str) -> GenerateSpec:
     """What set ``name``'s shards depend on, for a validated configuration."""
     return GenerateSpec(
         set_name=name, n=cfg.sampling.sets[name].n, shard_size=cfg.sampling.shard_size,
         problem=OcpProblem.from_config(cfg.ocp), solver=solver_settings(cfg.ocp), sampling=cfg.sampling,
-        nominal=load_plant_params(cfg, paths), holder_height=cfg.plant.mass_holder_height,
+        nominal=load_plant_params(cfg, paths), holder_height=cfg.plant.mass_holder_height, box=expert_box(cfg),
     )
 
 

@@ -55,7 +55,8 @@ import torch
 from rwip.data.shards import ShardStore, shard_ranges
 from rwip.data.trajectories import PARAM_COLUMNS, X0_COLUMNS, DataError, params_from_meta
 from rwip.evaluation.rollout import RolloutSettings, rollout
-from rwip.ocp.problem import OcpProblem
+from rwip.ocp.generate import expert_box, solve_expert, solver_settings
+from rwip.ocp.problem import OcpProblem, WindowBox
 from rwip.ocp.solver import cached_solver
 from rwip.parallel import map_tasks
 from rwip.plant import PlantParams
@@ -206,8 +207,8 @@ def label_steps(n_steps: int, every: int) -> np.ndarray:
     return np.arange(0, n_steps, every)
 
 
-def label_rollouts(problem: OcpProblem, solver_settings: dict, x: np.ndarray, params: np.ndarray, every: int
-                   ) -> tuple[np.ndarray, pd.DataFrame]:
+def label_rollouts(problem: OcpProblem, solver_settings: dict, x: np.ndarray, params: np.ndarray, every: int,
+                   box: WindowBox | None = None) -> tuple[np.ndarray, pd.DataFrame]:
     """The expert's current at every ``every``-th visited state of each rollout.
 
     Parameters
@@ -220,6 +221,8 @@ def label_rollouts(problem: OcpProblem, solver_settings: dict, x: np.ndarray, pa
         Visited states.
     params : ndarray, (R, N_PARAMS)
     every : int
+    box : WindowBox, optional
+        ``ocp.window_box``: the expert's window bounds (:func:`rwip.ocp.generate.solve_expert`).
 
     Returns
     -------
@@ -239,7 +242,7 @@ def label_rollouts(problem: OcpProblem, solver_settings: dict, x: np.ndarray, pa
         times, iters, failed = [], [], 0
         for k in label_steps(n1 - 1, every):
             guess = None if plan is None else shift_plan(plan[0], plan[1], every, x[b, k])
-            res = solver.solve(x[b, k], params[b], guess=guess)
+            res, _ = solve_expert(solver, x[b, k], params[b], box, guess=guess)
             times.append(res.solve_time)
             iters.append(res.iterations)
             if res.success and np.isfinite(res.u).all():
@@ -254,9 +257,9 @@ def label_rollouts(problem: OcpProblem, solver_settings: dict, x: np.ndarray, pa
 
 
 def label_shard(index: int, problem: OcpProblem, solver_settings: dict, ids: np.ndarray, rollouts: Rollouts,
-                every: int, dt: float) -> tuple[int, pd.DataFrame, pd.DataFrame]:
+                every: int, dt: float, box: WindowBox | None = None) -> tuple[int, pd.DataFrame, pd.DataFrame]:
     """Label one shard of rollouts (runs in a Dask worker); returns its steps and metadata."""
-    labels, stats = label_rollouts(problem, solver_settings, rollouts.x, rollouts.params, every)
+    labels, stats = label_rollouts(problem, solver_settings, rollouts.x, rollouts.params, every, box)
     r, n1, _ = rollouts.x.shape
     k = np.tile(np.arange(n1, dtype=np.int32), r)
     pad = np.full((r, 1, 2), np.nan)
@@ -295,12 +298,16 @@ class RoundSpec:
     problem: OcpProblem
     solver: dict
     rollout: str
+    expert_box: WindowBox | None = None
 
     def manifest(self) -> dict[str, Any]:
-        return {"job": self.job, "round": self.round_k, "net": self.net,
-                "aggregate": {k: v for k, v in self.agg.items() if k not in ("rounds", "epochs")},
-                "box": list(self.box), "problem": list(self.problem.key()), "solver": self.solver,
-                "rollout": self.rollout}
+        out = {"job": self.job, "round": self.round_k, "net": self.net,
+               "aggregate": {k: v for k, v in self.agg.items() if k not in ("rounds", "epochs")},
+               "box": list(self.box), "problem": list(self.problem.key()), "solver": self.solver,
+               "rollout": self.rollout}
+        if self.expert_box is not None:
+            out["window_box"] = dataclasses.asdict(self.expert_box)
+        return out
 
 
 def round_store(folder: Path, round_k: int) -> ShardStore:
@@ -362,7 +369,8 @@ def run_round(spec: RoundSpec, agg: Any, sampling: Any, nominal: PlantParams, ho
 
         fingerprint = store.fingerprint(spec.manifest())
         work = ((f"aggregate-{spec.job}-{spec.round_k}-{i}-{fingerprint}",
-                 (i, spec.problem, spec.solver, rows, ro, agg.label_every, settings.dt)) for i, rows, ro in parts)
+                 (i, spec.problem, spec.solver, rows, ro, agg.label_every, settings.dt, spec.expert_box))
+                for i, rows, ro in parts)
         t1 = time.perf_counter()
         map_tasks(label_shard, work, handle, client, max_results=max_shards)
         label_wall = time.perf_counter() - t1
@@ -480,10 +488,8 @@ def aggregate_and_finetune(cfg: Any, name: str, net: Any, first: Any, train_w: A
     rounds : list of dict
         :func:`run_round`'s metrics per round, plus the round's kept epoch and score.
     """
-    from rwip.evaluation.rollout import RolloutSettings
-    from rwip.data.windows import SequenceSet
-    from rwip.ocp.problem import OcpProblem
     from rwip.config import load_plant_params
+    from rwip.data.windows import SequenceSet
     from rwip.tracking import params_hash
     from rwip.training.loop import fit
 
@@ -491,9 +497,7 @@ def aggregate_and_finetune(cfg: Any, name: str, net: Any, first: Any, train_w: A
     folder = paths.aggregate(name, write=True)
     settings_roll = RolloutSettings.from_config(cfg)
     problem = OcpProblem.from_config(cfg.ocp)
-    solver = {"solver": cfg.ocp.solver, "tol": cfg.ocp.tol, "max_iter": cfg.ocp.max_iter,
-              "max_cpu_time": cfg.ocp.max_cpu_time, "compile": cfg.ocp.compile, "guess": cfg.ocp.guess,
-              "fallback": cfg.ocp.fallback}
+    solver = solver_settings(cfg.ocp)
     nominal = load_plant_params(cfg, paths)
     box = (cfg.sampling.theta_max, cfg.sampling.thetadot_max, cfg.sampling.phidot_max)
     history = list(first.history)
@@ -502,7 +506,7 @@ def aggregate_and_finetune(cfg: Any, name: str, net: Any, first: Any, train_w: A
     stateful = isinstance(train_w, SequenceSet)
     for k in range(1, agg.rounds + 1):
         spec = RoundSpec(job=name, round_k=k, net=net_hash(net), agg=agg.model_dump(), box=box, problem=problem,
-                         solver=solver, rollout=repr(settings_roll))
+                         solver=solver, rollout=repr(settings_roll), expert_box=expert_box(cfg))
         info = run_round(spec, agg, cfg.sampling, nominal, cfg.plant.mass_holder_height, net, settings_roll, folder,
                          client, overwrite=cfg.shards.overwrite)
         data = read_rounds(folder, k, agg.label_every)
