@@ -39,6 +39,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from rwip import interrupts
 from rwip.casadi_build import cache_dir, compile_library
 from rwip.config.schema import ConfigError
 from rwip.ocp.cost import trajectory_cost
@@ -176,8 +177,12 @@ class OcpSolver:
             if gx.shape != (n + 1, 6) or gu.shape != (n, 2):
                 raise ValueError(f"guess must be (x ({n + 1}, 6), u ({n}, 2)), got {gx.shape}, {gu.shape}")
         fallback = False
+        # CasADi catches a signal's exception inside IPOPT and calls it a failed solve:
+        # a signal received during the call is raised again here (rwip.interrupts).
+        mark = interrupts.mark()
         try:
             x, u, status, success, iters = self._solve(x0, pvec, gx, gu, box)
+            interrupts.raise_since(mark)  # not a failure to retry with the fallback
             if not success and self._fallback_solver() is not None:
                 # Gauss-Newton drops the constraints' curvature; near some optima that
                 # makes IPOPT cycle at a tiny barrier. The exact Hessian finishes from
@@ -188,6 +193,7 @@ class OcpSolver:
         except Exception as exc:  # noqa: BLE001 - a failed solve is data, not a crash
             x, u = gx.copy(), gu.copy()
             status, success, iters = f"exception: {str(exc).splitlines()[0][:200]}", False, 0
+        interrupts.raise_since(mark)
         elapsed = time.perf_counter() - t0
         x = np.asarray(x, float)
         u = np.asarray(u, float)

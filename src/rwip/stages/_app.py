@@ -4,16 +4,17 @@ from __future__ import annotations
 
 import json
 import logging
-import signal
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
+from rwip import interrupts
 from rwip.config.schema import ConfigError, RwipConfig, validate
 from rwip.data.trajectories import DataError
 from rwip.paths import Paths, project_root
+from rwip.interrupts import Interrupted
 from rwip.tracking import Tracker
 
 log = logging.getLogger("rwip")
@@ -55,19 +56,6 @@ def write_json(path: Path, data: Any) -> None:
 
 #: Exit codes of an interrupted stage: 128 + the signal number, as shells report them.
 EXIT_SIGINT, EXIT_SIGTERM = 130, 143
-
-
-class Interrupted(BaseException):
-    """SIGTERM, raised in the main thread so that every ``finally`` (shard writers, the
-    Dask cluster, the MLflow run) runs as it does for Ctrl-C."""
-
-    def __init__(self, signum: int) -> None:
-        super().__init__(signum)
-        self.signum = signum
-
-
-def _raise_interrupted(signum: int, frame: Any) -> None:
-    raise Interrupted(signum)
 
 
 def _dvc_mode() -> bool:
@@ -143,5 +131,5 @@ def launch(
             raise SystemExit(EXIT_SIGTERM if term else EXIT_SIGINT) from None
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s: %(message)s")
-    signal.signal(signal.SIGTERM, _raise_interrupted)
+    interrupts.install()
     _main()
