@@ -133,7 +133,7 @@ train:
     n_traj: 0
     patience: 25
   aggregate:
-    rounds: 2
+    rounds: 1
     rollouts: 200
     label_every: 20
     epochs: 10

@@ -350,7 +350,7 @@ def test_methods_name_the_expert_that_made_the_data_and_the_aggregation():
 
     default = methods_text(compose(["plant.source=config"]))
     assert "the stabilising expert, `ocp.terminal: lqr`" in default
-    assert "**Closed-loop aggregation** (`train.aggregate`, `lstm_robust`): 2 round(s) of 200 rollouts" in default
+    assert "**Closed-loop aggregation** (`train.aggregate`, `lstm_robust`): 1 round(s) of 200 rollouts" in default
     thesis = methods_text(compose(["plant.source=config", "ocp=thesis_4s", "train.aggregate.rounds=0"]))
     assert "the thesis's exact problem, `ocp.terminal: none`" in thesis and "stabilising" not in thesis
     assert "**Closed-loop aggregation** (`train.aggregate`): off." in thesis
