@@ -249,3 +249,7 @@ def test_training_job_aggregates_fine_tunes_and_records_its_rounds(cfg, tmp_path
     again = execute("train", run, compose_dict(over + ["key=lstm_robust"]), paths)
     assert again["aggregation"]["round_1"]["shards_resumed"] == 3  # nothing solved twice
     assert again["best_val_loss"] == metrics["best_val_loss"]
+    # More rounds later: the first fit and round 1 are resumed, only round 2 is new.
+    more = execute("train", run, compose_dict(over + ["key=lstm_robust", "train.aggregate.rounds=2"]), paths)
+    assert more["resumed_from_epoch"] == 2 and more["aggregation"]["round_1"]["shards_resumed"] == 3
+    assert more["aggregation"]["round_2"]["shards_resumed"] == 0 and more["aggregation_rounds"] == 2

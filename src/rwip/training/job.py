@@ -136,8 +136,10 @@ def train_job(
     identity = {
         "job": job.model_dump(), "arch": net.spec(), "data": data.fingerprint(),
         # Patience, like the epoch count, only says when to stop: a resume may change it.
+        # The aggregation rounds come after the first fit and have identities of their own:
+        # changing them must not restart it (measured: rounds 2 -> 1 retrained from scratch).
         "train": tc.model_dump(exclude={"epochs": True, "device": True, "num_threads": True, "jobs": True,
-                                        "select": {"patience"}}),
+                                        "select": {"patience"}, "aggregate": True}),
         "device_type": device.type,
     }
     if stateful:
@@ -161,7 +163,7 @@ def train_job(
     result: FitResult = fit(net, train_w, val_w, settings, checkpoint=out / CHECKPOINT,
                             config_hash=params_hash(identity), on_epoch=on_epoch, check=check)
     rounds: list[dict[str, Any]] = []
-    first_fit_s = result.train_time_s
+    first_fit_s, first_resumed = result.train_time_s, result.resumed_from
     if job.aggregate and tc.aggregate.rounds > 0:
         net.load_state_dict(result.best_state)
         with dask_client(cfg.parallel) as client:
@@ -208,7 +210,7 @@ def train_job(
         "final_train_loss": last["train_loss"],
         "final_val_loss": last["val_loss"],
         "epochs": len(result.history),
-        "resumed_from_epoch": result.resumed_from,
+        "resumed_from_epoch": first_resumed,  # of the first fit (each round reports its own resume)
         "n_traj_train": int(len(train_rows)),
         "n_traj_val": int(len(val_rows)),
         "n_traj_nominal": int(np.sum(data.source == "nominal")),
