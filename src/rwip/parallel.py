@@ -81,6 +81,13 @@ def dask_client(parallel: Any) -> Iterator[Any]:
             client.close()
         return
     n = parallel.n_workers or default_workers()
+    # Inside a joblib (loky) worker — a Hydra --multirun of a stage — the process's start
+    # method is "loky", which the spawned Dask workers cannot recreate ("cannot find
+    # context for 'loky'"): every worker failed to start. Spawn them the standard way.
+    import multiprocessing
+
+    if multiprocessing.get_start_method(allow_none=True) not in (None, "spawn", "fork", "forkserver"):
+        multiprocessing.set_start_method("spawn", force=True)
     # The scheduler runs in this process, where the stage's logging (Hydra) is at INFO:
     # its lines (and the tracebacks it logs at INFO when a client disconnects on an
     # interrupt) are not the stage's business. Warnings and errors still show.
