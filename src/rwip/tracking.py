@@ -105,6 +105,24 @@ def preflight(uri: str, timeout: float = PREFLIGHT_TIMEOUT_S) -> None:
         ) from None
 
 
+@contextlib.contextmanager
+def _store_lock(uri: str) -> Iterator[None]:
+    """An exclusive lock beside a local SQLite store (``<db>.lock``); nothing for a server."""
+    if not uri.startswith("sqlite:///"):
+        yield
+        return
+    import fcntl
+
+    db = Path(uri.removeprefix("sqlite:///"))
+    db.parent.mkdir(parents=True, exist_ok=True)
+    with open(db.with_name(db.name + ".lock"), "a") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
 class Tracker:
     """One MLflow run; a no-op when ``tracking.enabled`` is false.
 
@@ -144,15 +162,19 @@ class Tracker:
         import mlflow
 
         mlflow.set_tracking_uri(uri)
-        exp = mlflow.get_experiment_by_name(cfg.tracking.experiment)
-        if exp is None:
-            artifacts = None
-            if uri.startswith("sqlite:///"):
-                # Artifacts beside the database, not in whatever folder we run from.
-                db = Path(uri.removeprefix("sqlite:///"))
-                artifacts = (db.parent / cfg.tracking.artifact_location).resolve().as_uri()
-            mlflow.create_experiment(cfg.tracking.experiment, artifact_location=artifacts)
-        mlflow.set_experiment(cfg.tracking.experiment)
+        with _store_lock(uri):
+            # Two stages starting on a fresh local store at once (`dvc queue start -j 2`)
+            # both ran MLflow's schema creation, and one failed ("table … already
+            # exists"): create the store and the experiment one process at a time.
+            exp = mlflow.get_experiment_by_name(cfg.tracking.experiment)
+            if exp is None:
+                artifacts = None
+                if uri.startswith("sqlite:///"):
+                    # Artifacts beside the database, not in whatever folder we run from.
+                    db = Path(uri.removeprefix("sqlite:///"))
+                    artifacts = (db.parent / cfg.tracking.artifact_location).resolve().as_uri()
+                mlflow.create_experiment(cfg.tracking.experiment, artifact_location=artifacts)
+            mlflow.set_experiment(cfg.tracking.experiment)
         commit = git_commit(root)
         name = f"{stage}@{key}" if key else stage
         tags = {

@@ -126,3 +126,36 @@ def test_registered_model_runs_on_shapes_other_than_its_example(tmp_path, monkey
         x = torch.randn(*shape)
         with torch.no_grad():
             assert torch.allclose(loaded(x), net(x), atol=1e-6), shape
+
+
+_START = """
+import sys, time
+from pathlib import Path
+from rwip.config import compose
+from rwip.tracking import Tracker
+root, go = Path(sys.argv[1]), float(sys.argv[2])
+cfg = compose(["plant.source=config", f"tracking.uri=sqlite:///{root / 'mlflow.db'}"])
+while time.time() < go:
+    time.sleep(0.005)
+with Tracker.start(cfg, "probe", sys.argv[3], root, {"a": 1}) as t:
+    t.log_metrics({"x": 1.0})
+"""
+
+
+def test_two_stages_starting_on_a_fresh_local_store_at_once_both_run(tmp_path):
+    """`dvc queue start -j 2` on a new project: both experiments' first stages create the
+    MLflow store at the same moment; before the store lock one of them failed."""
+    import subprocess
+    import sys
+    import time
+
+    go = time.time() + 8.0  # both past their imports, then start together
+    procs = [subprocess.Popen([sys.executable, "-c", _START, str(tmp_path), str(go), k],
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) for k in ("a", "b")]
+    outs = [p.communicate(timeout=120)[0] for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], "\n".join(o[-1500:] for o in outs)
+    import mlflow
+
+    client = mlflow.MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    exp = client.get_experiment_by_name(compose(["plant.source=config"]).tracking.experiment)
+    assert len(client.search_runs([exp.experiment_id])) == 2
