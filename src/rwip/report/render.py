@@ -147,6 +147,9 @@ def write_report(out_dir: Path, title: str, intro: str, sections: Sequence[Secti
     """Write ``report.md`` and ``report.html`` into ``out_dir``; returns both paths."""
     out_dir.mkdir(parents=True, exist_ok=True)
     md, page = out_dir / "report.md", out_dir / "report.html"
-    md.write_text(to_markdown(title, intro, sections, out_dir))
-    page.write_text(to_html(title, intro, sections))
+    # Each file whole or not at all: a stage killed while writing leaves no half report.
+    for path, text in ((md, to_markdown(title, intro, sections, out_dir)), (page, to_html(title, intro, sections))):
+        tmp = path.with_name(f".{path.name}.tmp")
+        tmp.write_text(text)
+        tmp.replace(path)
     return md, page
