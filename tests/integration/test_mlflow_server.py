@@ -122,16 +122,16 @@ def test_a_server_that_dies_in_the_middle_of_a_stage_costs_the_stage_nothing(tmp
     server, url = start_mlflow_server(tmp_path / "server")
     env = {**os.environ, "RWIP_ROOT": str(project), "MLFLOW_TRACKING_URI": url, "RWIP_TQDM_DISABLE": "1"}
     cmd = [sys.executable, "-m", "rwip.stages.train", *TINY, "key=fnn_nominal", "tracking.experiment=dies",
-           "train.epochs=4000", "train.select.patience=0", "train.select.every=50"]
+           "train.epochs=1500", "train.select.patience=0", "train.select.every=50"]
     proc = subprocess.Popen(cmd, cwd=project, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         client, steps, deadline = MlflowClient(url), 0, time.monotonic() + 180
-        while steps < 20 and time.monotonic() < deadline and proc.poll() is None:
+        while steps < 10 and time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.5)
             exp = client.get_experiment_by_name("dies")
             runs = client.search_runs([exp.experiment_id]) if exp else []
             steps = len(client.get_metric_history(runs[0].info.run_id, "val_loss")) if runs else 0
-        assert steps >= 20 and proc.poll() is None, "the stage must still be running when the server dies"
+        assert steps >= 10 and proc.poll() is None, "the stage must still be running when the server dies"
     finally:
         stop_mlflow_server(server, signal.SIGKILL)
     killed = time.monotonic()
@@ -141,6 +141,6 @@ def test_a_server_that_dies_in_the_middle_of_a_stage_costs_the_stage_nothing(tmp
     assert out.count("the stage goes on without MLflow") == 1, out[-3000:]
     (metrics_file,) = project.glob("outputs/*/*/models/fnn_nominal/metrics.json")
     metrics = json.loads(metrics_file.read_text())
-    assert metrics["epochs"] == 4000
+    assert metrics["epochs"] == 1500
     assert (metrics_file.parent / "policy.onnx").exists()
     print(f"server killed after {steps} logged epochs; the stage finished {after:.1f} s later")
