@@ -162,17 +162,19 @@ def test_a_policy_raising_systemexit_leaves_an_aborted_log_not_a_completed_one(s
 
 
 def test_a_signal_during_the_log_write_still_leaves_the_log(setup, tmp_path, monkeypatch):
-    import os
     import signal
 
     from rwip.rig import episode
 
+    # Python's own Ctrl-C handler, whatever this process inherited: a shell starts a
+    # background job with SIGINT ignored, and then no signal would arrive at all.
+    saved = signal.signal(signal.SIGINT, signal.default_int_handler)
     twin, safe, est = make(setup)
     path = tmp_path / "s.parquet"
     real = episode.pq.write_table
 
     def write_then_signal(table, where, *a, **k):
-        os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C lands in the middle of the write
+        signal.raise_signal(signal.SIGINT)  # Ctrl-C lands in the middle of the write (in this thread)
         real(table, where, *a, **k)
 
     monkeypatch.setattr(episode.pq, "write_table", write_then_signal)
@@ -181,6 +183,7 @@ def test_a_signal_during_the_log_write_still_leaves_the_log(setup, tmp_path, mon
             safe.place(np.zeros(2), 0)
             run_episode(safe, est, ZeroPolicy(), 30, path=path)
     monkeypatch.setattr(episode.pq, "write_table", real)
+    signal.signal(signal.SIGINT, saved)
     assert read_episode(path).reason == "completed"
     assert not list(tmp_path.glob(".*.tmp"))
 
