@@ -15,14 +15,12 @@ from rwip.config import compose
 from rwip.config.load import compose_dict
 from rwip.data.windows import SequenceSet, WindowSet
 from rwip.evaluation.rollout import RolloutSettings
-from rwip.ocp.generate import solver_settings
-from rwip.ocp.problem import OcpProblem
 from rwip.ocp.solver import cached_solver
 from rwip.paths import Paths
 from rwip.plant import PlantParams
 from rwip.training import FitSettings, build_network, evaluate_loss, fit
 from rwip.training.aggregate import (
-    DRAW_COLUMNS, RoundSpec, draw_rollouts, label_steps, net_hash, read_rounds, roll_out, round_store, run_round,
+    DRAW_COLUMNS, draw_rollouts, label_steps, read_rounds, roll_out, round_spec, round_store, run_round,
 )
 from rwip.training.synthetic import lqr_rollouts, write_clean_set
 
@@ -52,11 +50,7 @@ def net(cfg):
 
 
 def _spec(cfg, net, k=1):
-    problem = OcpProblem.from_config(cfg.ocp)
-    solver = solver_settings(cfg.ocp)
-    return RoundSpec(job="lstm_robust", round_k=k, net=net_hash(net), agg=cfg.train.aggregate.model_dump(),
-                     box=(cfg.sampling.theta_max, cfg.sampling.thetadot_max, cfg.sampling.phidot_max),
-                     problem=problem, solver=solver, rollout=repr(RolloutSettings.from_config(cfg)))
+    return round_spec(cfg, "lstm_robust", k, net)
 
 
 def _round(cfg, net, folder, **kw):
@@ -84,10 +78,9 @@ def test_draws_are_reproducible_per_rollout_and_honour_each_range_edges_included
     # The plant vector is the drawn plant: springs scaled, rest offsets set.
     i = 3
     want = nominal.perturbed(0.1, d["spring_scale"][i], 1.2, holder_height=c.plant.mass_holder_height).to_vector()
-    names = PlantParams.__dataclass_fields__
     got = PlantParams.from_vector(p[i])
     assert got.theta1_0 == pytest.approx(d["theta1_0"][i]) and got.theta2_0 == pytest.approx(d["theta2_0"][i])
-    assert got.k1 == pytest.approx(PlantParams.from_vector(want).k1) and "k1" in names
+    assert got.k1 == pytest.approx(PlantParams.from_vector(want).k1)
     other, _, _ = draw_rollouts(agg, c.sampling, nominal, c.plant.mass_holder_height, "job", 2, range(5))
     assert not np.allclose(other, x0[:5])  # another round draws other states
     c2 = compose(SHORT + over + ["train.aggregate.seed=8"])

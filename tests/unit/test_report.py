@@ -348,9 +348,12 @@ def test_methods_name_the_expert_that_made_the_data_and_the_aggregation():
     from rwip.config import compose
     from rwip.report.methods import methods_text
 
-    default = methods_text(compose(["plant.source=config"]))
+    cfg = compose(["plant.source=config"])
+    default, agg = methods_text(cfg), cfg.train.aggregate
     assert "the stabilising expert, `ocp.terminal: lqr`" in default
-    assert "**Closed-loop aggregation** (`train.aggregate`, `lstm_robust`): 1 round(s) of 200 rollouts" in default
+    jobs = ", ".join(f"`{n}`" for n, j in cfg.train.jobs.items() if j.aggregate)
+    assert (f"**Closed-loop aggregation** (`train.aggregate`, {jobs}): {agg.rounds} round(s) of {agg.rollouts} "
+            f"rollouts") in default and f"every {agg.label_every}th visited state" in default
     thesis = methods_text(compose(["plant.source=config", "ocp=thesis_4s", "train.aggregate.rounds=0"]))
     assert "the thesis's exact problem, `ocp.terminal: none`" in thesis and "stabilising" not in thesis
     assert "**Closed-loop aggregation** (`train.aggregate`): off." in thesis

@@ -310,6 +310,14 @@ class RoundSpec:
         return out
 
 
+def round_spec(cfg: Any, job: str, round_k: int, net: torch.nn.Module) -> RoundSpec:
+    """The :class:`RoundSpec` of round ``round_k`` of ``job`` rolled out by ``net``."""
+    return RoundSpec(job=job, round_k=round_k, net=net_hash(net), agg=cfg.train.aggregate.model_dump(),
+                     box=(cfg.sampling.theta_max, cfg.sampling.thetadot_max, cfg.sampling.phidot_max),
+                     problem=OcpProblem.from_config(cfg.ocp), solver=solver_settings(cfg.ocp),
+                     rollout=repr(RolloutSettings.from_config(cfg)), expert_box=expert_box(cfg))
+
+
 def round_store(folder: Path, round_k: int) -> ShardStore:
     """The shard store of round ``round_k`` under ``data/aggregate/<job>``."""
     return ShardStore(Path(folder) / f"round-{round_k:02d}")
@@ -496,17 +504,13 @@ def aggregate_and_finetune(cfg: Any, name: str, net: Any, first: Any, train_w: A
     agg = cfg.train.aggregate
     folder = paths.aggregate(name, write=True)
     settings_roll = RolloutSettings.from_config(cfg)
-    problem = OcpProblem.from_config(cfg.ocp)
-    solver = solver_settings(cfg.ocp)
     nominal = load_plant_params(cfg, paths)
-    box = (cfg.sampling.theta_max, cfg.sampling.thetadot_max, cfg.sampling.phidot_max)
     history = list(first.history)
     result = first
     rounds: list[dict[str, Any]] = []
     stateful = isinstance(train_w, SequenceSet)
     for k in range(1, agg.rounds + 1):
-        spec = RoundSpec(job=name, round_k=k, net=net_hash(net), agg=agg.model_dump(), box=box, problem=problem,
-                         solver=solver, rollout=repr(settings_roll), expert_box=expert_box(cfg))
+        spec = round_spec(cfg, name, k, net)
         info = run_round(spec, agg, cfg.sampling, nominal, cfg.plant.mass_holder_height, net, settings_roll, folder,
                          client, overwrite=cfg.shards.overwrite)
         data = read_rounds(folder, k, agg.label_every)
