@@ -12,9 +12,10 @@ solve — raises it again where CasADi cannot catch it.
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import threading
-from typing import Any
+from typing import Any, Iterator
 
 _received: list[int] = []
 
@@ -57,3 +58,45 @@ def raise_since(mark_: int) -> None:
     """
     if len(_received) > mark_:
         raise _exception(_received[-1])
+
+
+@contextlib.contextmanager
+def deferred() -> Iterator[None]:
+    """Hold SIGINT and SIGTERM for the block; the first one is raised right after it.
+
+    For writes that must not be cut in half: an episode log, an MLflow call (a
+    ``KeyboardInterrupt`` inside SQLite's commit left the store's write lock held, so
+    the run could not even be ended, and SQLAlchemy printed a traceback). A second
+    signal during the block is raised at once, so a hung call (an MLflow server that
+    stopped answering) still yields to a second Ctrl-C.
+
+    The handlers are swapped rather than the signal mask set: the kernel may deliver a
+    process signal to any thread (pyarrow's pool among them), and Python runs the
+    handler in the main thread whichever thread received it. Outside the main thread
+    this is a no-op.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pending: list[int] = []
+    held = (signal.SIGINT, signal.SIGTERM)
+    old = {s: signal.getsignal(s) for s in held}
+
+    def restore() -> None:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+
+    def hold(signum: int, frame: Any) -> None:  # noqa: ARG001 - signal handler signature
+        pending.append(signum)
+        if len(pending) > 1:
+            restore()
+            signal.raise_signal(signum)
+
+    for s in held:
+        signal.signal(s, hold)
+    try:
+        yield
+    finally:
+        restore()
+        if pending:
+            signal.raise_signal(pending[0])

@@ -18,6 +18,8 @@ import subprocess
 from pathlib import Path
 from typing import Any, Iterator, Mapping
 
+from rwip import interrupts
+
 log = logging.getLogger(__name__)
 
 
@@ -162,7 +164,7 @@ class Tracker:
         import mlflow
 
         mlflow.set_tracking_uri(uri)
-        with _store_lock(uri):
+        with _store_lock(uri), interrupts.deferred():
             # Two stages starting on a fresh local store at once (`dvc queue start -j 2`)
             # both ran MLflow's schema creation, and one failed ("table … already
             # exists"): create the store and the experiment one process at a time.
@@ -189,7 +191,8 @@ class Tracker:
             # DVC names each `dvc exp run` (and queued) experiment in the environment.
             "rwip.dvc_exp": os.environ.get("DVC_EXP_NAME", ""),
         }
-        run = mlflow.start_run(run_name=name, tags=tags)
+        with interrupts.deferred():
+            run = mlflow.start_run(run_name=name, tags=tags)
         tracker = cls(mlflow, pipeline=pipeline)
         status = "FAILED"
         try:
@@ -203,7 +206,7 @@ class Tracker:
             if tracker.active:
                 tracker._guard("end_run", mlflow.end_run, status)
             elif mlflow.active_run() is not None and mlflow.active_run().info.run_id == run.info.run_id:
-                with contextlib.suppress(Exception):
+                with contextlib.suppress(Exception), interrupts.deferred():
                     mlflow.end_run(status)
 
     def _guard(self, what: str, fn: Any, *args: Any, **kwargs: Any) -> None:
@@ -211,7 +214,8 @@ class Tracker:
         if not self.active:
             return
         try:
-            fn(*args, **kwargs)
+            with interrupts.deferred():  # a signal mid-commit would leave the store locked
+                fn(*args, **kwargs)
         except Exception as exc:  # noqa: BLE001 - MLflow and its HTTP client raise many types
             log.warning("tracking: %s failed (%s: %s); the stage goes on without MLflow for this run",
                         what, type(exc).__name__, str(exc).splitlines()[0][:200] if str(exc) else "")

@@ -159,3 +159,67 @@ def test_two_stages_starting_on_a_fresh_local_store_at_once_both_run(tmp_path):
     client = mlflow.MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
     exp = client.get_experiment_by_name(compose(["plant.source=config"]).tracking.experiment)
     assert len(client.search_runs([exp.experiment_id])) == 2
+
+
+def test_ctrl_c_inside_an_mlflow_commit_lands_after_it_and_the_run_is_ended(tmp_path, monkeypatch, caplog):
+    """Ctrl-C that arrives while SQLite commits a metric: the commit completes, the
+    interrupt is raised right after the call, and the run can still be ended (it used to
+    leave the store's write lock held: "database is locked", with SQLAlchemy's traceback)."""
+    import signal
+
+    import sqlalchemy.orm
+    from mlflow.tracking import MlflowClient
+
+    saved = signal.signal(signal.SIGINT, signal.default_int_handler)
+    uri = f"sqlite:///{tmp_path / 'store.db'}"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    raw = compose_dict(["key=demo"])
+    real_commit = sqlalchemy.orm.Session.commit
+    armed = {"on": False}
+
+    def commit_with_ctrl_c(self, *a, **k):
+        if armed["on"]:
+            armed["on"] = False
+            signal.raise_signal(signal.SIGINT)  # lands in the middle of the commit
+        return real_commit(self, *a, **k)
+
+    monkeypatch.setattr(sqlalchemy.orm.Session, "commit", commit_with_ctrl_c)
+    after = []
+
+    def run(ctx):
+        armed["on"] = True
+        ctx.tracker.log_metrics({"loss": 0.5}, step=0)
+        after.append("returned")  # must not run: the interrupt comes right after the call
+        return {}
+
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            execute("demo_stage", run, raw, Paths(tmp_path, tmp_path), metrics_dir=lambda ctx: tmp_path / "m")
+    finally:
+        signal.signal(signal.SIGINT, saved)
+    assert after == []
+    assert not any("failed" in r.getMessage() for r in caplog.records if r.name == "rwip.tracking")
+    client = MlflowClient(tracking_uri=uri)
+    (r,) = client.search_runs([client.get_experiment_by_name(raw["tracking"]["experiment"]).experiment_id])
+    assert r.data.metrics["loss"] == 0.5
+    assert r.info.status in ("KILLED", "FAILED")
+
+
+def test_a_second_ctrl_c_during_a_held_call_interrupts_it_at_once():
+    import signal
+
+    from rwip import interrupts
+
+    saved = signal.signal(signal.SIGINT, signal.default_int_handler)
+    reached = []
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with interrupts.deferred():
+                signal.raise_signal(signal.SIGINT)
+                reached.append(1)  # the first is held
+                signal.raise_signal(signal.SIGINT)
+                reached.append(2)  # the second is not
+        assert reached == [1]
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    finally:
+        signal.signal(signal.SIGINT, saved)

@@ -17,21 +17,19 @@ policy, config fingerprint …) is JSON in the Parquet key-value metadata ``rwip
 
 from __future__ import annotations
 
-import contextlib
 import json
 import logging
 import os
-import signal
-import threading
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from rwip import interrupts
 from rwip.data.trajectories import DataError
 from rwip.plant.model import INPUT_NAMES, STATE_NAMES
 from rwip.policies.base import Policy
@@ -197,7 +195,7 @@ def run_episode(
         frame["k"] = frame["k"].astype(np.int64)
         result = EpisodeLog(frame, meta)
         if path is not None:
-            with _signals_deferred():
+            with interrupts.deferred():
                 write_episode(result, path)
     if interrupted is not None:
         raise interrupted
@@ -209,31 +207,6 @@ def _zero_quietly(rig: SafeRig) -> None:
         rig.zero()
     except Exception:
         log.exception("zeroing the current after a stop failed")
-
-
-@contextlib.contextmanager
-def _signals_deferred() -> Iterator[None]:
-    """Hold SIGINT and SIGTERM while the log is written; they are raised right after.
-
-    A signal in the middle of the write would otherwise leave no log at all (and a
-    temporary file), although the run's end is exactly what the log must record. The
-    handlers are swapped rather than the signal mask set: the kernel may deliver a
-    process signal to any thread (pyarrow's pool among them), and Python runs the
-    handler in the main thread whichever thread received it.
-    """
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    pending: list[int] = []
-    held = (signal.SIGINT, signal.SIGTERM)
-    old = {s: signal.signal(s, lambda signum, frame: pending.append(signum)) for s in held}
-    try:
-        yield
-    finally:
-        for s, handler in old.items():
-            signal.signal(s, handler)
-        for s in dict.fromkeys(pending):
-            signal.raise_signal(s)
 
 
 def write_episode(ep: EpisodeLog, path: Path) -> None:
