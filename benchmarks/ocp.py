@@ -79,12 +79,43 @@ def fmt_row(name, s, extra=""):
             f"{s['cpu_p90']:.3f} | {s['it_med']:.0f} / {s['it_max']} | {100 * s['ok']:.0f} % | {extra} |")
 
 
+def sqp_rows(problem, cfg, nom, per, rows_nom, rows_per) -> list[str]:
+    """The SQP + HPIPM candidate on nominal and perturbed states, with where its time goes."""
+    t0 = time.perf_counter()
+    sqp = build_solver(problem, cfg.ocp, solver="sqp_hpipm")
+    sqp.warm()
+    built = time.perf_counter() - t0
+    out = []
+    for label, samples, ref_rows in (("nominal", nom, rows_nom), ("perturbed", per, rows_per)):
+        rows, qp_share, qp_ms, jac_ms, sqp_it, fallbacks = [], [], [], [], [], 0
+        for s in samples:
+            c0 = time.process_time()
+            r = sqp.solve(s.x0, s.params)
+            rows.append((r.solve_time, time.process_time() - c0, r.iterations, r.success, r.cost, r.status))
+            st = sqp.last_stats()
+            fallbacks += r.fallback
+            if not r.fallback:
+                qp_share.append(st["t_wall_QP"] / r.solve_time)
+                qp_ms.append(1e3 * st["t_wall_QP"] / max(1, st["n_call_QP"]))
+                jac_ms.append(1e3 * st["t_wall_nlp_jac_fg"] / max(1, st["n_call_nlp_jac_fg"]))
+                sqp_it.append(st["iter_count"])
+        s_sqp, ref = summary(rows), summary(ref_rows[: len(rows)])
+        rel = max(abs(a[4] - b[4]) / b[4] for a, b in zip(rows, ref_rows) if a[3] and b[3])
+        note = (f"{s_sqp['cpu_med'] / ref['cpu_med']:.2f}× chosen CPU; max rel. cost diff {rel:.1e}; {fallbacks} fallback(s) "
+                f"to ipopt_gn; without fallback: {np.median(sqp_it):.0f} SQP iterations, QP {np.median(qp_ms):.1f} ms each "
+                f"({100 * np.median(qp_share):.0f} % of the solve), Jacobian {np.median(jac_ms):.1f} ms; built in {built:.0f} s")
+        print("sqp_hpipm", label, s_sqp, note, flush=True)
+        out.append(fmt_row(f"candidate: sqp_hpipm, {label}", s_sqp, note))
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=30, help="states per set for the chosen solver")
     ap.add_argument("--baseline-n", type=int, default=5, help="nominal states for the naive baseline")
-    ap.add_argument("--candidates", nargs="*", default=["ipopt_exact", "ipopt_gn_monotone", "ipopt_gn_zero_guess", "ipopt_gn_uncompiled"],
-                    help="variants: ipopt_gn_uncompiled ipopt_gn_monotone ipopt_gn_zero_guess ipopt_exact")
+    ap.add_argument("--candidates", nargs="*", default=["sqp_hpipm", "ipopt_exact", "ipopt_gn_monotone", "ipopt_gn_zero_guess",
+                                                        "ipopt_gn_uncompiled"],
+                    help="variants: sqp_hpipm ipopt_gn_uncompiled ipopt_gn_monotone ipopt_gn_zero_guess ipopt_exact")
     ap.add_argument("--cand-n", type=int, default=10)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--tp-n", type=int, default=20, help="trajectories per set for the throughput run")
@@ -140,7 +171,9 @@ def main() -> None:
         "ipopt_gn_zero_guess": lambda: IpoptSolver(problem, guess="zero"),
         "ipopt_exact": lambda: build_solver(problem, cfg.ocp, solver="ipopt_exact"),
     }
-    for name in args.candidates:
+    if "sqp_hpipm" in args.candidates:
+        lines += sqp_rows(problem, cfg, nom[: args.cand_n], per[: args.cand_n], rows_nom, rows_per)
+    for name in [c for c in args.candidates if c != "sqp_hpipm"]:
         t0 = time.perf_counter()
         solver = variants[name]()
         b = time.perf_counter() - t0

@@ -8,7 +8,7 @@ Q: [5.0e4, 5.0e4, 500.0, 100.0, 1.0e-2, 1.0e-2]
 R: [1.0e-5, 1.0e-5]
 u_max: 3.0          # A
 phidot_max: 300.0   # rad/s
-solver: ipopt_gn    # ipopt_gn | ipopt_exact | opti_naive (benchmark baseline); see docs/ocp.md
+solver: ipopt_gn    # ipopt_gn | ipopt_exact | sqp_hpipm | opti_naive (benchmark baseline); see docs/ocp.md
 tol: 1.0e-6
 max_iter: 500
 max_cpu_time: 120.0 # s per solve

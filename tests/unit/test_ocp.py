@@ -11,7 +11,7 @@ import pytest
 
 from rwip.config import ConfigError, compose
 from rwip.ocp import OcpProblem, build_solver, trajectory_cost
-from rwip.ocp.solver import IpoptSolver
+from rwip.ocp.solver import SOLVERS, IpoptSolver
 from rwip.plant import Plant, PlantParams
 
 # Horizon 1 s (N = 100) keeps every solve well under a second; one compiled library
@@ -336,3 +336,33 @@ def test_terminal_lqr_expert_settles_where_the_thesis_ocp_drifts_off(nominal):
     assert settled["none"].sum() <= 8
     assert settled["lqr"].sum() >= 11
     assert not (settled["none"] & ~settled["lqr"]).any()
+
+
+@pytest.mark.parametrize("name", [s for s in SOLVERS if s != "ipopt_gn"])
+@pytest.mark.parametrize("terminal", ["none", "lqr"])
+def test_every_selectable_solver_reaches_the_default_solvers_optimum_within_the_bounds(name, terminal, nominal):
+    pr = OcpProblem(horizon=1.0, terminal=terminal)
+    ref = build_solver(pr, None, tol=1e-8)
+    other = build_solver(pr, None, solver=name, tol=1e-8, **({"guess": "lqr"} if name == "opti_naive" else {}))
+    for plant in (nominal, nominal.perturbed(0.3, 0.8, 1.2, 0.31)):
+        for x0 in X0S:
+            a, b = ref.solve(x0, plant), other.solve(x0, plant)
+            assert a.success and b.success, (a.status, b.status)
+            assert abs(b.cost - a.cost) <= 1e-6 * a.cost
+            assert b.constraint_violation <= 1e-6  # shooting gaps and bounds
+            assert np.abs(b.u).max() <= 3.0 + 1e-9 and np.abs(b.x[1:, 4:]).max() <= 300.0 + 1e-9
+
+
+def test_the_sqp_solver_honours_the_window_box(cfg, nominal):
+    from rwip.ocp.generate import BOX_GAP_TOL, expert_box
+
+    c = compose(["ocp.window_box=true", "plant.source=config"])
+    box = expert_box(c)
+    pr = OcpProblem.from_config(c.ocp)
+    plant = nominal.perturbed(0.3, 0.8, 1.0, holder_height=c.plant.mass_holder_height)
+    ref, sqp = build_solver(pr, c.ocp), build_solver(pr, c.ocp, solver="sqp_hpipm")
+    for x0 in (X0S[0] * 0.5, X0S[1] * 0.5):
+        a, b = ref.solve(x0, plant, box=box), sqp.solve(x0, plant, box=box)
+        assert a.success and b.success, (a.status, b.status)
+        assert b.constraint_violation <= BOX_GAP_TOL  # the window's bounds included
+        assert abs(b.cost - a.cost) <= 1e-6 * a.cost

@@ -83,7 +83,7 @@ class OcpSection(_Section):
     R: list[float] = Field(min_length=2, max_length=2)
     u_max: float = Field(gt=0)
     phidot_max: float = Field(gt=0)
-    solver: Literal["ipopt_gn", "ipopt_exact", "opti_naive"]  # rwip.ocp.solver.SOLVERS
+    solver: Literal["ipopt_gn", "ipopt_exact", "sqp_hpipm", "opti_naive"]  # rwip.ocp.solver.SOLVERS
     tol: float = Field(gt=0, lt=1)
     max_iter: int = Field(ge=1)
     max_cpu_time: float = Field(gt=0)

@@ -131,7 +131,7 @@ def ceiling_spec(cfg: Any, groups: list[StateGroup]) -> CeilingSpec:
     settings = {"solver": ocp.solver, "tol": ocp.tol, "max_iter": ocp.max_iter, "max_cpu_time": c.max_cpu_time,
                 "compile": ocp.compile, "guess": ocp.guess, "fallback": ocp.fallback}
     if settings["solver"] == "opti_naive":
-        raise ConfigError("config error: ocp.solver: the ceiling needs ipopt_gn or ipopt_exact (opti_naive, the "
+        raise ConfigError("config error: ocp.solver: the ceiling needs ipopt_gn, ipopt_exact or sqp_hpipm (opti_naive, the "
                           "benchmark baseline, takes no window box)")
     return CeilingSpec(
         # Feasibility does not depend on the cost's terminal weight: the ceiling is a property

@@ -34,7 +34,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import casadi as ca
 import numpy as np
@@ -50,7 +50,7 @@ from rwip.policies.base import lqr_gain
 
 log = logging.getLogger(__name__)
 
-SOLVERS: tuple[str, ...] = ("ipopt_gn", "ipopt_exact", "opti_naive")
+SOLVERS: tuple[str, ...] = ("ipopt_gn", "ipopt_exact", "sqp_hpipm", "opti_naive")
 NX, NU = 6, 2
 
 
@@ -168,7 +168,7 @@ class OcpSolver:
         pvec = _param_vector(params)
         n = self.problem.n_steps
         if box is not None and not self.takes_box:
-            raise ConfigError(f"config error: ocp.solver: {self.name} takes no window box; use ipopt_gn or ipopt_exact")
+            raise ConfigError(f"config error: ocp.solver: {self.name} takes no window box; use ipopt_gn, ipopt_exact or sqp_hpipm")
         t0 = time.perf_counter()
         if guess is None:
             gx, gu = self.initial_guess(x0, pvec)
@@ -461,16 +461,19 @@ def _structured_exact_hessian(problem: OcpProblem, nlp: _Nlp) -> ca.Function:
                        ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
 
 
-def _gn_hessian(nlp: _Nlp) -> ca.Function:
-    """``nlp_hess_l`` with the Gauss–Newton (objective-only) Hessian."""
+def _gn_hessian(nlp: _Nlp, upper: bool = True) -> ca.Function:
+    """``nlp_hess_l`` with the Gauss–Newton (objective-only) Hessian: its upper triangle
+    (IPOPT) or, ``upper=False``, the whole symmetric matrix (CasADi's SQP)."""
     lam_f = ca.MX.sym("lam_f")
     lam_g = ca.MX.sym("lam_g", nlp.g.shape[0])
     h = lam_f * ca.diag(ca.DM(nlp.h_diag))
     term = _terminal_block(nlp, lam_f)
     if term is not None:
         h = h + term
-    return ca.Function("nlp_hess_l", [nlp.w, nlp.p, lam_f, lam_g], [ca.triu(h)],
-                       ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
+    if upper:
+        return ca.Function("nlp_hess_l", [nlp.w, nlp.p, lam_f, lam_g], [ca.triu(h)],
+                           ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
+    return ca.Function("nlp_hess_l", [nlp.w, nlp.p, lam_f, lam_g], [h], ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
 
 
 def _compiled_oracle(name: str, template: ca.Function, nlp: _Nlp, extra: list[ca.Function],
@@ -543,6 +546,39 @@ def _remember_library(name: str, recipe: str | None, lib: Path) -> None:
     os.replace(tmp, path)
 
 
+def _nlpsol(problem: OcpProblem, plugin: str, name: str, tag: str, opts: dict[str, Any],
+            derivatives: Callable[[_Nlp], tuple[list[ca.Function], dict[str, Any]]],
+            compile: bool) -> tuple[ca.Function, Path | None]:
+    """The NLP solver ``plugin`` on the compiled library of ``problem``'s functions.
+
+    A known recipe loads the cached library without rebuilding the symbolic NLP or
+    generating its C (seconds per process, per Dask worker). Otherwise the NLP is built,
+    ``derivatives(nlp)`` gives the structured derivative functions to compile with it
+    and the solver options that use them uncompiled; without a compiler (or with
+    ``RWIP_COMPILE=0``) the CasADi VM runs the same numbers, slower.
+
+    Returns
+    -------
+    solver : casadi.Function
+    library : Path or None
+        The loaded library (None: the VM).
+    """
+    flags = ("-O3",)
+    recipe = _recipe_key(problem, tag, flags)
+    lib = _known_library(name, recipe) if compile else None
+    if lib is not None:
+        return ca.nlpsol("rwip_ocp", plugin, str(lib), opts), lib
+    nlp = _build_nlp(problem)
+    extra, vm_opts = derivatives(nlp)
+    template = ca.nlpsol("rwip_ocp", plugin, {"x": nlp.w, "p": nlp.p, "f": nlp.f, "g": nlp.g}, {**opts, **vm_opts})
+    if compile:
+        lib = _compiled_oracle(name, template, nlp, extra, flags)
+    if lib is None:
+        return template, None
+    _remember_library(name, recipe, lib)
+    return ca.nlpsol("rwip_ocp", plugin, str(lib), opts), lib
+
+
 class IpoptSolver(OcpSolver):
     """IPOPT on the multiple-shooting NLP (Gauss–Newton or exact Hessian).
 
@@ -588,9 +624,11 @@ class IpoptSolver(OcpSolver):
             # oracle needs ~20 % fewer iterations than the monotone update; IPOPT's
             # gradient-based NLP scaling does not help once the objective is scaled.
             "mu_strategy": "adaptive", "mu_oracle": "probing", "nlp_scaling_method": "none",
-            # IPOPT relaxes bounds by 1e-8 relative (3e-6 rad/s at 300 rad/s); project
-            # the solution back so returned trajectories satisfy them exactly.
-            "honor_original_bounds": "yes",
+            # IPOPT relaxes every bound by 1e-8 relative (3e-6 rad/s at 300 rad/s) and
+            # projects the result back onto them, which left shooting gaps of 3e-6 on the
+            # active wheel-speed bounds. Without the relaxation the gaps are ~1e-9, with
+            # the same iterations and the same optimum to 1e-8 (measured, docs/ocp.md).
+            "bound_relax_factor": 0.0,
         }
         if hessian not in ("gauss-newton", "exact"):
             raise ConfigError(f"config error: ocp.solver: unknown Hessian {hessian!r}")
@@ -599,31 +637,13 @@ class IpoptSolver(OcpSolver):
         ipopt.update(options or {})
         opts: dict[str, Any] = {"print_time": False, "error_on_fail": False, "ipopt": ipopt}
         tag = "gn" if hessian == "gauss-newton" else "exact"
-        name = f"rwip_ocp_ipopt_{tag}"
-        flags = ("-O3",)
-        recipe = _recipe_key(problem, tag, flags)
-        lib = _known_library(name, recipe) if compile else None
-        if lib is not None:
-            # Known recipe: load the compiled library without rebuilding the symbolic
-            # NLP or generating its C (seconds per process, per Dask worker).
-            self._solver = ca.nlpsol("rwip_ocp", "ipopt", str(lib), opts)
-        else:
-            nlp = _build_nlp(problem)
-            extra: list[ca.Function] = [_structured_jacobian(problem, nlp)]
+
+        def derivatives(nlp: _Nlp) -> tuple[list[ca.Function], dict[str, Any]]:
             hess = _gn_hessian(nlp) if hessian == "gauss-newton" else _structured_exact_hessian(problem, nlp)
-            extra.append(hess)
-            nlp_dict = {"x": nlp.w, "p": nlp.p, "f": nlp.f, "g": nlp.g}
-            template = ca.nlpsol("rwip_ocp", "ipopt", nlp_dict, {**opts, "hess_lag": hess})
-            if compile:
-                lib = _compiled_oracle(name, template, nlp, extra, flags)
-            if lib is not None:
-                _remember_library(name, recipe, lib)
-                self._solver = ca.nlpsol("rwip_ocp", "ipopt", str(lib), opts)
-            else:
-                # No compiler (or RWIP_COMPILE=0): the CasADi VM, same numbers, slower.
-                self._solver = template
-        self.compiled = lib is not None
-        self.library = lib
+            return [_structured_jacobian(problem, nlp), hess], {"hess_lag": hess}
+
+        self._solver, self.library = _nlpsol(problem, "ipopt", f"rwip_ocp_ipopt_{tag}", tag, opts, derivatives, compile)
+        self.compiled = self.library is not None
 
     def _fallback_solver(self) -> "OcpSolver | None":
         if self._fallback_kind == "exact" and self._fallback is None:
@@ -641,11 +661,121 @@ class IpoptSolver(OcpSolver):
         return x, u, str(st.get("return_status", "unknown")), bool(st.get("success", False)), int(st.get("iter_count", 0))
 
 
+class SqpHpipmSolver(OcpSolver):
+    """SQP with the Gauss–Newton Hessian, each QP solved by HPIPM's Riccati-based
+    interior point (CasADi's ``sqpmethod`` with ``qpsol=hpipm``).
+
+    The multiple-shooting variables ``[u_0, x_1, u_1, …, x_N]`` are already HPIPM's
+    stage order (stage 0 has no state: x_0 is a parameter), and the gaps
+    ``F(x_k, u_k) − x_{k+1}`` give the ``[A B −I]`` rows it expects, so the QP is passed
+    as N + 1 stages of 6 states and 2 inputs without reordering. A Gauss–Newton SQP
+    converges in 4–6 iterations where IPOPT needs ~25; each QP is itself an interior
+    point of ~10–20 Riccati sweeps (measured in ``benchmarks/ocp.py``).
+
+    Parameters
+    ----------
+    problem : OcpProblem
+    compile : bool
+        Generate C for the NLP functions and load the cached compiled library.
+    tol : float
+        SQP primal and dual infeasibility tolerances (``ocp.tol``).
+    max_iter : int
+        SQP iterations; with the fallback at most ``sqp_max_iter``.
+    max_cpu_time : float
+        Passed to the IPOPT fallback only (the SQP is bounded by its iterations).
+    guess : {"lqr", "zero"}
+    fallback : {"exact", "none"}
+        ``exact``: a failed SQP is solved again by the default path (``ipopt_gn`` with
+        its exact-Hessian fallback) from the same guess: measured, an SQP that fails
+        leaves an iterate from which IPOPT does not converge either.
+    options : dict, optional
+        Extra ``sqpmethod`` options (measurement knobs of the benchmark).
+    """
+
+    name = "sqp_hpipm"
+
+    def __init__(self, problem: OcpProblem, compile: bool = True, tol: float = 1e-6, max_iter: int = 500,
+                 max_cpu_time: float = 120.0, guess: str = "lqr", fallback: str = "none",
+                 options: dict[str, Any] | None = None, sqp_max_iter: int = 50) -> None:
+        super().__init__(problem, guess)
+        if fallback not in ("exact", "none"):
+            raise ConfigError(f"config error: ocp.fallback: must be 'exact' or 'none' (got {fallback!r})")
+        self._fallback_kind = fallback
+        self._fallback: OcpSolver | None = None
+        self._fallback_args = dict(compile=compile, tol=tol, max_iter=max_iter, max_cpu_time=max_cpu_time, guess=guess)
+        n = self._n = problem.n_steps
+        self._lbw, self._ubw = _bounds(problem)
+        # A QP that stops at HPIPM's iteration limit still gives a usable step (the SQP's
+        # line search judges it); with error_on_fail it aborted the whole solve. Infinite
+        # bounds become ±1e4 (rad, rad/s on a step: never reached) instead of CasADi's
+        # 1e8, which slowed the interior point down (measured ~1.3× per QP).
+        qp = {"N": n, "nx": [0] + [NX] * n, "nu": [NU] * n + [0], "ng": [0] * (n + 1), "print_problem": False,
+              "error_on_fail": False, "inf": 1e4, "hpipm": {"mode": "speed", "iter_max": 100, "warm_start": 0}}
+        opts: dict[str, Any] = {
+            "qpsol": "hpipm", "qpsol_options": qp, "hessian_approximation": "exact",
+            "max_iter": min(max_iter, sqp_max_iter) if fallback == "exact" else max_iter,
+            "tol_pr": tol, "tol_du": tol, "min_step_size": 1e-12,
+            "print_header": False, "print_iteration": False, "print_status": False, "print_time": False,
+            "error_on_fail": False,
+        }
+        opts.update(options or {})
+
+        def derivatives(nlp: _Nlp) -> tuple[list[ca.Function], dict[str, Any]]:
+            g, jac_g = _structured_jacobian(problem, nlp)(nlp.w, nlp.p)
+            jac_fg = ca.Function("nlp_jac_fg", [nlp.w, nlp.p], [nlp.f, ca.gradient(nlp.f, nlp.w), g, jac_g],
+                                 ["x", "p"], ["f", "grad_f_x", "g", "jac_g_x"])
+            fg = ca.Function("nlp_fg", [nlp.w, nlp.p], [nlp.f, nlp.g], ["x", "p"], ["f", "g"])
+            hess = _gn_hessian(nlp, upper=False)  # the "exact" Hessian the SQP asks for is Gauss–Newton's
+            return [jac_fg, fg, hess], {"jac_fg": jac_fg, "hess_lag": hess}
+
+        self._solver, self.library = _nlpsol(problem, "sqpmethod", "rwip_ocp_sqp_hpipm", "sqp_hpipm", opts,
+                                             derivatives, compile)
+        self.compiled = self.library is not None
+
+    def _fallback_solver(self) -> "OcpSolver | None":
+        if self._fallback_kind == "exact" and self._fallback is None:
+            self._fallback = _WholeSolve(IpoptSolver(self.problem, hessian="gauss-newton", fallback="exact",
+                                                     **self._fallback_args))
+        return self._fallback
+
+    def warm(self) -> None:
+        fallback = self._fallback_solver()
+        if fallback is not None:
+            fallback.solver.warm()
+
+    def last_stats(self) -> dict[str, Any]:
+        """CasADi's statistics of the last SQP (time in QPs, in derivatives, iterations)."""
+        return dict(self._solver.stats())
+
+    def _solve(self, x0, pvec, gx, gu, box):
+        lbw, ubw = (self._lbw, self._ubw) if box is None else _bounds(self.problem, box)
+        w0 = np.clip(_pack(gx, gu), lbw, ubw)
+        sol = self._solver(x0=w0, p=self.parameter(x0, pvec), lbx=lbw, ubx=ubw, lbg=0.0, ubg=0.0)
+        st = self._solver.stats()
+        success = bool(st.get("success", False))
+        # A failed SQP hands its guess, not its iterate, to the fallback (see above).
+        x, u = _unpack(np.asarray(sol["x"]).ravel() if success else w0, x0, self._n)
+        return x, u, str(st.get("return_status", "unknown")), success, int(st.get("iter_count", 0))
+
+
+class _WholeSolve:
+    """A solver's whole ``solve`` (its own fallback included) as another's fallback."""
+
+    def __init__(self, solver: OcpSolver) -> None:
+        self.solver = solver
+
+    def _solve(self, x0, pvec, gx, gu, box):
+        r = self.solver.solve(x0, pvec, guess=(gx, gu), box=box)
+        return r.x, r.u, r.status, r.success, r.iterations
+
+
 class OptiNaiveSolver(OcpSolver):
     """The benchmark baseline: CasADi ``Opti``, multiple shooting, IPOPT defaults.
 
     No compilation (CasADi virtual machine), exact Hessian, zero initial guess unless
-    one is passed, IPOPT's default barrier update and scaling. Same NLP (same cost,
+    one is passed, IPOPT's default barrier update and scaling; only IPOPT's bound
+    relaxation is off, as in every rwip solver, so that its trajectories meet the
+    bounds exactly. Same NLP (same cost,
     dynamics and bounds), so its optimum must equal the fast solver's.
     """
 
@@ -673,7 +803,8 @@ class OptiNaiveSolver(OcpSolver):
             J = J - problem.dt * ca.dot(q, xn * xn) + ca.bilin(_terminal_matrix(P), xn, xn)
         opti.minimize(J)
         opti.solver("ipopt", {"print_time": False},
-                    {"print_level": 0, "sb": "yes", "tol": tol, "max_iter": max_iter, "max_cpu_time": max_cpu_time})
+                    {"print_level": 0, "sb": "yes", "tol": tol, "max_iter": max_iter, "max_cpu_time": max_cpu_time,
+                     "bound_relax_factor": 0.0})
         self._opti, self._X, self._U, self._P = opti, X, U, P
 
     def _solve(self, x0, pvec, gx, gu, box):
@@ -732,6 +863,8 @@ def build_solver(problem: OcpProblem, ocp: Any | None = None, **overrides: Any) 
                            fallback=s["fallback"], **common)
     if s["solver"] == "ipopt_exact":
         return IpoptSolver(problem, hessian="exact", compile=s["compile"], guess=s["guess"], **common)
+    if s["solver"] == "sqp_hpipm":
+        return SqpHpipmSolver(problem, compile=s["compile"], guess=s["guess"], fallback=s["fallback"], **common)
     if s["solver"] == "opti_naive":
         return OptiNaiveSolver(problem, guess="zero" if "guess" not in overrides else s["guess"], **common)
     raise ConfigError(f"config error: ocp.solver: {s['solver']!r} is not implemented")  # pragma: no cover
