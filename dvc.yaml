@@ -1,20 +1,35 @@
 # rwip pipeline. Each stage is `python -m rwip.stages.<stage>` run on the composed,
 # tracked params.yaml (generated from conf/ by DVC's Hydra composition).
 # Stage outputs are listed file by file so that each stage's metrics.json can sit in
-# the stage's own folder; interrupted stages resume from their `persist` outputs.
+# the stage's own folder. No output is `persist`: interrupted stages resume from their
+# work folders under .rwip/work (not outputs), so DVC's run cache records and restores
+# every stage run (rwip.staging; README, "Experiments").
 stages:
+  # Upstream of everything (sysid_record depends on its constant output): a bad value
+  # composed by `dvc exp run -S` stops here, before DVC removes any stage's outputs.
+  check_config:
+    cmd: python -m rwip.stages.check_config --params params.yaml
+    deps:
+      - src/rwip/config
+      - src/rwip/stages/check_config.py
+    params:
+      - params.yaml:
+    outs:
+      - data/check_config/valid.txt
+
   sysid_record:
     cmd: python -m rwip.stages.sysid_record --config-dir . --config-name params
     deps:
+      - data/check_config/valid.txt
       - src/rwip/rig
       - src/rwip/plant
       - src/rwip/stages/sysid_record.py
     params: [plant.params, plant.i_max, plant.wheel_speed_max, plant.mass_holder_height, rig]
     outs:
-      - data/sysid_record/free_theta1.parquet: {persist: true}
-      - data/sysid_record/free_theta2.parquet: {persist: true}
-      - data/sysid_record/spindown_w1.parquet: {persist: true}
-      - data/sysid_record/spindown_w2.parquet: {persist: true}
+      - data/sysid_record/free_theta1.parquet
+      - data/sysid_record/free_theta2.parquet
+      - data/sysid_record/spindown_w1.parquet
+      - data/sysid_record/spindown_w2.parquet
       - data/sysid_record/records.json
     metrics:
       - data/sysid_record/metrics.json: {cache: false}
@@ -68,8 +83,8 @@ stages:
         - sampling.sets.${item}
         - sampling.shard_size
       outs:
-        - data/ocp/${item}/steps: {persist: true}
-        - data/ocp/${item}/meta: {persist: true}
+        - data/ocp/${item}/steps
+        - data/ocp/${item}/meta
       metrics:
         - data/ocp/${item}/metrics.json: {cache: false}
 
@@ -154,9 +169,8 @@ stages:
         - models/${key}/policy.json
         - models/${key}/scaling.json
         - models/${key}/config.yaml
-        - models/${key}/checkpoint.pt: {persist: true}
         # the closed-loop aggregation rounds (rounds.json; round-<k>/ shards when the job aggregates)
-        - data/aggregate/${key}: {persist: true}
+        - data/aggregate/${key}
       metrics:
         - models/${key}/metrics.json: {cache: false}
       plots:
@@ -236,8 +250,8 @@ stages:
       - robustness.map
       - robustness.ceiling
     outs:
-      - data/ceiling/steps: {persist: true}
-      - data/ceiling/meta: {persist: true}
+      - data/ceiling/steps
+      - data/ceiling/meta
     metrics:
       - data/ceiling/metrics.json: {cache: false}
 
@@ -280,7 +294,7 @@ stages:
       - src/rwip/stages/rig_trials.py
     params: [plant, rig, ocp.Q, ocp.R, ocp.dt, evaluate.success, evaluate.roles]
     outs:
-      - data/rig_trials/logs: {persist: true}
+      - data/rig_trials/logs
       - data/rig_trials/results.csv
       - data/rig_trials/table_4_5.csv
       - data/rig_trials/table_4_5.json

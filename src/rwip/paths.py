@@ -47,6 +47,10 @@ class Paths:
         return self.write_root if write else self.read_root
 
     # ----------------------------------------------------------------- stages
+    def check_config(self, write: bool = False) -> Path:
+        """The configuration check's stamp (``data/check_config``)."""
+        return self._pick(write) / "data" / "check_config"
+
     def sysid_record(self, write: bool = False) -> Path:
         """Identification records (``data/sysid_record``)."""
         return self._pick(write) / "data" / "sysid_record"
@@ -94,6 +98,11 @@ class Paths:
     def report(self, write: bool = False) -> Path:
         """The generated report (``reports/report``)."""
         return self._pick(write) / "reports" / "report"
+
+    def work(self, stage: str, key: str | None = None) -> Path:
+        """Resumable partial work of a stage run (``.rwip/work/<stage>[@<key>]``, not a
+        DVC output: :mod:`rwip.staging`)."""
+        return self.write_root / ".rwip" / "work" / (f"{stage}@{key}" if key else stage)
 
     def benchmarks(self) -> Path:
         """``reports/benchmarks.md`` (always in the project)."""

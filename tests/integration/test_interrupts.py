@@ -34,5 +34,6 @@ def test_an_interrupted_stage_prints_one_line_and_exits_with_the_signal(tmp_path
     assert proc.returncode == code, out[-3000:]
     assert "interrupted (" in out and "run the stage again" in out
     assert "Traceback" not in out, out[-3000:]
-    kept = list(tmp_path.glob("outputs/*/*/data/ceiling/meta/shard-*.parquet"))
+    # In the stage's work folder (not a DVC output, rwip.staging), where the next run resumes.
+    kept = list(tmp_path.glob("outputs/*/*/.rwip/work/ceiling/meta/shard-*.parquet"))
     assert kept, "finished shards must stay"

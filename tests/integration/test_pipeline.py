@@ -120,7 +120,8 @@ def test_changing_a_training_parameter_reruns_only_training_and_downstream(pipel
         data["train"]["lr"] = data["train"]["lr"] * 2
         params.write_text(yaml.safe_dump(data, sort_keys=False))
         changed = set(json.loads(sh(["dvc", "status", "--json"], pipeline).stdout))
-        assert changed and all(s.startswith("train@") for s in changed), changed
+        # check_config depends on every parameter; its output never changes.
+        assert changed - {"check_config"} and all(s.startswith("train@") for s in changed - {"check_config"}), changed
         dry = sh(["dvc", "repro", "--dry"], pipeline).stdout
         ran = set(re.findall(r"Running stage '([^']+)'", dry))
         upstream = {s for s in ran if s.split("@")[0] in ("sysid_record", "identify", "generate", "filter")}
@@ -130,23 +131,79 @@ def test_changing_a_training_parameter_reruns_only_training_and_downstream(pipel
         params.write_text(original)
 
 
-def test_queued_experiments_run_and_show(pipeline):
-    sh(["dvc", "exp", "run", "--queue", "-S", "scale=quick", "-S", "rig.trials.n_positions=1,3"], pipeline)
-    sh(["dvc", "queue", "start", "-j", "1"], pipeline)
-    sh(["dvc", "queue", "status"], pipeline)
-    # `dvc exp show` lists both once the queue has drained.
+def _output_files(root: Path) -> dict[str, str]:
+    """sha256 of every file under every output the lock file records."""
+    import hashlib
+
+    lock = yaml.safe_load((root / "dvc.lock").read_text())["stages"]
+    out: dict[str, str] = {}
+    for stage in lock.values():
+        for o in stage.get("outs", []):
+            p = root / o["path"]
+            for f in [p] if p.is_file() else sorted(q for q in p.rglob("*") if q.is_file()):
+                out[str(f.relative_to(root))] = hashlib.sha256(f.read_bytes()).hexdigest()
+    return out
+
+
+def test_a_rejected_override_stops_before_any_output_is_removed(pipeline):
+    before = _output_files(pipeline)
+    assert before
+    res = subprocess.run(["dvc", "exp", "run", "-S", "scale=quick", "-S", "ocp.dt=-1"], cwd=pipeline,
+                         env=_env(pipeline), capture_output=True, text=True, timeout=600)
+    try:
+        assert res.returncode != 0
+        assert "config error: ocp.dt" in res.stdout + res.stderr, res.stdout[-2000:] + res.stderr[-2000:]
+        ran = set(re.findall(r"Running stage '([^']+)'", res.stdout + res.stderr))
+        assert ran == {"check_config"}, ran
+        assert _output_files(pipeline) == before  # nothing removed, nothing changed
+    finally:
+        sh(["git", "checkout", "--", "params.yaml"], pipeline)
+    assert "up to date" in sh(["dvc", "status"], pipeline).stdout
+
+
+def test_without_the_lock_file_every_stage_comes_from_the_run_cache(pipeline):
+    """A project whose dvc.lock was never committed (or `dvc exp run` from a stale
+    one): every stage restores its outputs from DVC's run cache, none runs again. With
+    `persist` outputs the run cache was off and everything was recomputed."""
+    lock = pipeline / "dvc.lock"
+    saved = lock.read_text()
+    lock.unlink()
+    try:
+        out = sh(["dvc", "repro"], pipeline, timeout=600).stdout
+        assert not re.findall(r"Running stage '([^']+)'", out), out[-3000:]
+        assert "skipping run, checking out outputs" in out, out[-3000:]
+    finally:
+        lock.write_text(saved)
+    assert "up to date" in sh(["dvc", "status"], pipeline).stdout
+
+
+@pytest.mark.slow
+def test_a_queued_learning_rate_sweep_reuses_the_data_stages(pipeline):
+    """The README's sweep: `dvc exp run --queue -S scale=quick -S train.lr=…` after a
+    quick `dvc repro`; no queued experiment solves or filters OCP data again."""
     import time
 
-    deadline = time.time() + 900
+    lr = yaml.safe_load((pipeline / "params.yaml").read_text())["train"]["lr"]
+    values = f"{lr * 2:g},{lr / 2:g}"
+    sh(["dvc", "exp", "run", "--queue", "-S", "scale=quick", "-S", f"train.lr={values}"], pipeline)
+    sh(["dvc", "queue", "start", "-j", "1"], pipeline)
+    deadline = time.time() + 2400
     while time.time() < deadline:
         status = sh(["dvc", "queue", "status"], pipeline).stdout
         if not re.search(r"\b(Queued|Running)\b", status):
             break
-        time.sleep(5)
-    assert "Failed" not in status, status
-    shown = json.loads(sh(["dvc", "exp", "show", "--json"], pipeline).stdout)
-    text = json.dumps(shown)
-    assert '"n_positions": 1' in text and '"n_positions": 3' in text, text[:2000]
+        time.sleep(10)
+    assert "Failed" not in status and "Success" in status, status
+    tasks = re.findall(r"^([0-9a-f]{7})\s", status, re.M)
+    assert len(tasks) == 2, status
+    for task in tasks:
+        log = sh(["dvc", "queue", "logs", task], pipeline).stdout
+        ran = set(re.findall(r"Running stage '([^']+)'", log))
+        assert any(s.startswith("train@") for s in ran), log[-3000:]
+        data = {s for s in ran if s.split("@")[0] in ("sysid_record", "identify", "generate", "filter", "ceiling")}
+        assert not data, f"experiment {task} re-ran {data}"
+    shown = json.dumps(json.loads(sh(["dvc", "exp", "show", "--json"], pipeline).stdout))
+    assert f'"lr": {lr * 2:g}' in shown or f'"lr": {lr * 2}' in shown, shown[:2000]
 
 
 def test_report_leads_with_the_robustness_benchmark_and_quotes_its_numbers(pipeline):

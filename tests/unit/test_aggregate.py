@@ -239,10 +239,17 @@ def test_training_job_aggregates_fine_tunes_and_records_its_rounds(cfg, tmp_path
     assert summary["rounds"][0]["labels"] == 30
     curve = pd.read_csv(tmp_path / "models/lstm_robust/curve.csv")
     assert list(curve["epoch"]) == [1, 2, 3, 4]  # the round's epochs continue the first fit's
+    published = tmp_path / "data/aggregate/lstm_robust"
+    assert list((published / "round-01" / "meta").glob("shard-*.parquet")) and not list(published.rglob("*.pt"))
     again = execute("train", run, compose_dict(over + ["key=lstm_robust"]), paths)
     assert again["aggregation"]["round_1"]["shards_resumed"] == 3  # nothing solved twice
     assert again["best_val_loss"] == metrics["best_val_loss"]
-    # More rounds later: the first fit and round 1 are resumed, only round 2 is new.
+    # More rounds later, as `dvc repro` runs it: DVC has deleted the stage's outputs
+    # first. The first fit and round 1 resume from the work folder, only round 2 is new.
+    import shutil
+
+    shutil.rmtree(tmp_path / "models/lstm_robust")
+    shutil.rmtree(published)
     more = execute("train", run, compose_dict(over + ["key=lstm_robust", "train.aggregate.rounds=2"]), paths)
     assert more["resumed_from_epoch"] == 2 and more["aggregation"]["round_1"]["shards_resumed"] == 3
     assert more["aggregation"]["round_2"]["shards_resumed"] == 0 and more["aggregation_rounds"] == 2

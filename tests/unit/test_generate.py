@@ -229,3 +229,30 @@ def test_a_window_box_expert_is_its_own_configuration_and_says_which_optima_are_
     _, x, _ = to_arrays(steps)
     ok = is_success(x, boxed_cfg.ocp.dt, boxed_cfg.evaluate.success)
     assert ok[meta["boxed"].to_numpy()].all()  # a bounded optimum settles by construction
+
+
+def test_the_stage_resumes_from_its_work_folder_after_dvc_deleted_the_outputs(tmp_path):
+    """The outputs are not `persist` (so DVC's run cache works); a killed run's shards
+    are in .rwip/work/generate@<set> and the next run, after DVC has removed the
+    outputs as it does before every run, solves only what is missing."""
+    import shutil
+
+    raw = compose_dict(SMALL + ["key=perturbed", "parallel.n_workers=1"])
+    paths = Paths(read_root=tmp_path, write_root=tmp_path)
+    work = paths.work("generate", "perturbed")
+    cfg = compose(SMALL)
+    generate_set(_spec(cfg), ShardStore(work), max_shards=1, progress=False)  # the killed run
+    assert not (tmp_path / "data/ocp/perturbed").exists()
+    gm = execute("generate", generate_stage.run, raw, paths, metrics_dir=lambda c: c.paths.ocp(c.key, write=True))
+    assert gm["shards_resumed"] == 1 and gm["solved_this_run"] == 4
+    out = tmp_path / "data/ocp/perturbed"
+    published = _frames(out)
+    assert len(published[1]) == 6 and not (work / "meta").exists()  # moved, not copied
+    # As `dvc repro` after a change of a downstream-only parameter never does, but a hand
+    # run may: run again with the outputs in place; nothing is solved twice.
+    again = execute("generate", generate_stage.run, raw, paths)
+    assert again["shards_resumed"] == 3 and again["solved_this_run"] == 0
+    pd.testing.assert_frame_equal(_frames(out)[1], published[1])
+    shutil.rmtree(out / "steps")  # a damaged output: the next run solves it again
+    shutil.rmtree(out / "meta")
+    assert execute("generate", generate_stage.run, raw, paths)["solved_this_run"] == 6

@@ -252,7 +252,7 @@ def test_thesis_columns_come_from_the_thesis_values_file(project, tmp_path):
     t44 = b.built["4.4"].table.frame
     row = t44[(t44.role == "nominal NN") & (t44.parameters == "nominal parameters")].iloc[0]
     assert row["thesis successes"] == 123
-    assert row[f"thesis 95 % CI"] == ci_text(123, pub.table_4_4()[0])
+    assert row["thesis 95 % CI"] == ci_text(123, pub.table_4_4()[0])
     t41 = b.built["4.1"].table.frame.set_index("symbol")
     assert t41.loc["k_1", "thesis"] == 99.5
     assert t41.loc["k_1", "ours / thesis"] == pytest.approx(12.7 / 99.5)

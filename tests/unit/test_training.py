@@ -152,8 +152,11 @@ def test_stage_writes_the_model_folder_and_resumes(cfg, root, tmp_path):
     metrics = execute("train", run, raw, paths, metrics_dir=lambda ctx: ctx.paths.model(ctx.key, write=True))
     out = tmp_path / "models" / "lstm_robust"
     for f in ("weights.pt", "policy.pt", "policy.onnx", "policy.json", "scaling.json", "config.yaml",
-              "curve.csv", "checkpoint.pt", "metrics.json"):
+              "curve.csv", "metrics.json"):
         assert (out / f).exists(), f
+    # The resume state is not a DVC output (rwip.staging): it sits in the work folder.
+    assert not (out / "checkpoint.pt").exists()
+    assert (tmp_path / ".rwip/work/train@lstm_robust/checkpoint.pt").exists()
     assert metrics["n_traj_nominal"] == 6 and metrics["n_traj_perturbed"] == 10
     assert metrics["n_traj_train"] + metrics["n_traj_val"] == 16 and metrics["epochs"] == 2
     rows = list(csv.DictReader((out / "curve.csv").open()))

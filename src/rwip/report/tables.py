@@ -362,7 +362,7 @@ def data_table(inputs: Inputs, paths: Paths, pub: Published, sets: Iterable[str]
     for s in sets:
         gen = inputs.json(paths.ocp(s) / "metrics.json", f"generate@{s}", out.notes) or {}
         clean = inputs.json(paths.clean(s) / "metrics.json", f"filter@{s}", out.notes) or {}
-        n, solved = gen.get("n"), gen.get("solved")
+        n = gen.get("n")
         n_f, kept = clean.get("n", n), clean.get("kept")
         t = t_sets.get(s, {})
         tg, tk = t.get("generated"), t.get("kept")

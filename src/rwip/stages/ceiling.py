@@ -23,6 +23,7 @@ from rwip.evaluation.ceiling import ceiling_metrics, ceiling_spec, solve_ceiling
 from rwip.evaluation.protocols import all_groups
 from rwip.ocp import build_solver
 from rwip.parallel import dask_client
+from rwip.staging import adopt, publish
 from rwip.stages._app import StageContext, launch
 
 log = logging.getLogger("rwip.ceiling")
@@ -36,11 +37,19 @@ def run(ctx: StageContext) -> dict[str, Any]:
     # Compile (on a cold cache) here once, so that the workers only load the library.
     build_solver(spec.problem, None, **spec.solver).warm()
     log.info("solver ready in %.1f s; %d states to decide", time.perf_counter() - t0, len(spec.states))
-    store = ShardStore(ctx.paths.ceiling(write=True))
+    # Solved into the work folder, published once complete (rwip.staging).
+    out, work = ctx.paths.ceiling(write=True), ctx.paths.work("ceiling")
+    for part in ("steps", "meta"):
+        adopt(out / part, work / part)
+    store = ShardStore(work)
     os.environ.setdefault("RWIP_TQDM_DISABLE", "1")
     with dask_client(cfg.parallel) as client:
         meta, run_info = solve_ceiling(spec, store, client, on_shard=lambda i, m: ctx.tracker.log_metrics(
             {"shard_achievable": int(m["achievable"].sum())}, step=i), overwrite=cfg.shards.overwrite)
+    if run_info.get("complete", True):
+        for part in ("steps", "meta"):
+            if (work / part).exists():
+                publish(work / part, out / part)
     metrics = {**ceiling_metrics(meta), **run_info}
     log.info("ceiling: %s of %s states achievable (%s infeasible, %s undecided), solve time median %.3f s",
              metrics.get("achievable"), metrics["n"], metrics.get("infeasible"), metrics.get("undecided"),

@@ -1,9 +1,11 @@
 """Stage ``generate@<set>``: OCP trajectories of one set (``key`` = a name in ``sampling.sets``).
 
 Reads the nominal plant (``plant.source``), writes Parquet shards under
-``data/ocp/<set>/{steps,meta}/`` and ``data/ocp/<set>/metrics.json``. A killed run
-resumes where it stopped (the output is declared ``persist`` in ``dvc.yaml``, and the
-shard manifest guards against mixing configurations). Run by hand::
+``data/ocp/<set>/{steps,meta}/`` and ``data/ocp/<set>/metrics.json``. The shards are
+solved into ``.rwip/work/generate@<set>`` and published into the outputs once the set
+is complete (:mod:`rwip.staging`): a killed run resumes where it stopped (the shard
+manifest guards against mixing configurations), and DVC's run cache stays on. Run by
+hand::
 
     python -m rwip.stages.generate key=nominal scale=quick plant.source=config
     python -m rwip.stages.generate key=perturbed parallel.scheduler=tcp://head:8786
@@ -21,6 +23,7 @@ from rwip.data.shards import ShardStore
 from rwip.ocp import OcpProblem, build_solver
 from rwip.ocp.generate import GenerateSpec, expert_box, generate_set, solver_settings
 from rwip.parallel import dask_client
+from rwip.staging import adopt, publish
 from rwip.stages._app import StageContext, launch
 
 log = logging.getLogger("rwip.generate")
@@ -57,7 +60,10 @@ def run(ctx: StageContext) -> dict[str, Any]:
     # cached library instead of all compiling the same code at once.
     build_solver(problem, None, **settings).warm()
     log.info("solver %s ready in %.1f s", settings["solver"], time.perf_counter() - t0)
-    store = ShardStore(ctx.paths.ocp(name, write=True))
+    out, work = ctx.paths.ocp(name, write=True), ctx.paths.work("generate", name)
+    for part in ("steps", "meta"):
+        adopt(out / part, work / part)
+    store = ShardStore(work)
     with dask_client(cfg.parallel) as client:
         # RWIP_TQDM_DISABLE=1 (CI, the integration test) keeps logs free of bars.
         progress = os.environ.get("RWIP_TQDM_DISABLE", "0").lower() not in ("1", "true", "yes")
@@ -65,6 +71,9 @@ def run(ctx: StageContext) -> dict[str, Any]:
                               on_shard=lambda i, meta: ctx.tracker.log_metrics(
                                   {"shard_solved": int(meta["success"].sum()),
                                    "shard_solve_time_median_s": float(meta["solve_time"].median())}, step=i))
+    if report.extra.get("complete"):
+        for part in ("steps", "meta"):
+            publish(work / part, out / part)
     metrics = report.metrics()
     if report.solved_now:
         metrics["thesis_scale_estimate_min"] = THESIS_TOTAL * report.solve_wall / report.solved_now / 60.0

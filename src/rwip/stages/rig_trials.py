@@ -22,6 +22,7 @@ from rwip.rig.session import rig_session
 from rwip.rig.trials import (
     build_policy, initial_positions, plot_trials, run_trials, table_4_5, table_4_6, thesis_roles,
 )
+from rwip.staging import adopt, publish
 from rwip.stages._app import StageContext, launch, write_json
 from rwip.tracking import params_hash
 
@@ -38,6 +39,11 @@ def run(ctx: StageContext) -> dict[str, Any]:
     positions = initial_positions(tr.n_positions, tr.theta_max, tr.seed)
     out = ctx.paths.rig_trials(write=True)
     out.mkdir(parents=True, exist_ok=True)
+    # Trial logs go to the work folder (a killed session resumes at the next trial) and
+    # are published at the end (rwip.staging).
+    work = ctx.paths.work(STAGE)
+    adopt(out / "logs", work / "logs")
+    work.mkdir(parents=True, exist_ok=True)
     rig_fp = params_hash({
         "rig": rc.model_dump(exclude={"trials", "sysid"}), "plant": cfg.plant.model_dump(),
         "success": cfg.evaluate.success.model_dump(),
@@ -49,9 +55,11 @@ def run(ctx: StageContext) -> dict[str, Any]:
 
     with rig_session(cfg, rc) as (rig, estimator):
         results = run_trials(
-            rig, estimator, policies, tr.masses_g, positions, tr.duration, out, cfg.evaluate.success,
+            rig, estimator, policies, tr.masses_g, positions, tr.duration, work, cfg.evaluate.success,
             cfg.ocp.Q, cfg.ocp.R, rig_fp, prompt=rc.operator, on_trial=progress,
         )
+    if (work / "logs").exists():
+        publish(work / "logs", out / "logs", keep=True)
     roles = thesis_roles(cfg)
     t45 = table_4_5(results, tr.policies, roles)
     t46 = table_4_6(results, tr.policies, roles)

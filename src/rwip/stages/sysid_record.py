@@ -17,6 +17,7 @@ from rwip.rig.config import rig_config
 from rwip.rig.identification import FREE_RECORDS, SPIN_RECORDS, record_all
 from rwip.rig.session import rig_session
 from rwip.rig.twin import DigitalTwin
+from rwip.staging import adopt, publish
 from rwip.stages._app import StageContext, launch, write_json
 from rwip.tracking import params_hash
 
@@ -28,12 +29,18 @@ def run(ctx: StageContext) -> dict[str, Any]:
     rc = rig_config(cfg)
     out = ctx.paths.sysid_record(write=True)
     out.mkdir(parents=True, exist_ok=True)
+    # Records are taken into the work folder, a killed session keeps the finished ones,
+    # and published at the end (rwip.staging).
+    work = ctx.paths.work(STAGE)
+    for name in (*FREE_RECORDS, *SPIN_RECORDS):
+        adopt(out / f"{name}.parquet", work / f"{name}.parquet")
+    work.mkdir(parents=True, exist_ok=True)
     # What the records depend on: the rig (not its trials) and the true plant (not
     # which nominal plant downstream stages use).
     fingerprint = params_hash({"rig": rc.model_dump(exclude={"trials"}), "plant": cfg.plant.model_dump(exclude={"source"})})
     meta = {"fingerprint": fingerprint, "rig_kind": rc.kind}
     with rig_session(cfg, rc) as (rig, estimator):
-        records = record_all(rig, estimator, rc.sysid, out, meta, prompt=rc.operator)
+        records = record_all(rig, estimator, rc.sysid, work, meta, prompt=rc.operator)
         truth = rig.rig.truth if isinstance(rig.rig, DigitalTwin) else None
     info: dict[str, Any] = {
         "rig_kind": rc.kind, "period": rc.period, "fingerprint": fingerprint,
@@ -43,6 +50,8 @@ def run(ctx: StageContext) -> dict[str, Any]:
         # never uses it for fitting.
         "truth": None if truth is None else {**truth.to_dict(), "I_xx": truth.inertia[0, 0]},
     }
+    for name in (*FREE_RECORDS, *SPIN_RECORDS):
+        publish(work / f"{name}.parquet", out / f"{name}.parquet", keep=True)
     write_json(out / "records.json", info)
     metrics: dict[str, Any] = {"n_records": len(records), "rig_kind": rc.kind}
     for name in FREE_RECORDS:

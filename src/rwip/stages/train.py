@@ -2,7 +2,7 @@
 
 ``key`` is the job name (``fnn_nominal``, ``rnn_nominal``, ``lstm_robust``). Reads
 ``data/clean/{nominal,perturbed}/train*.parquet``, writes ``models/<key>/`` (see
-:mod:`rwip.training.job`); a killed run resumes from ``models/<key>/checkpoint.pt``.
+:mod:`rwip.training.job`); a killed run resumes from ``.rwip/work/train@<key>/checkpoint.pt``.
 
 By hand: ``python -m rwip.stages.train key=fnn_nominal`` or a sweep
 ``python -m rwip.stages.train --multirun key=lstm_robust model.lstm.window=5,10,20``

@@ -461,8 +461,9 @@ def write_summary(folder: Path, rounds: list[dict[str, Any]]) -> None:
 
 # ------------------------------------------------------------------ the rounds of a job
 def aggregate_and_finetune(cfg: Any, name: str, net: Any, first: Any, train_w: Any, val_w: Any, settings: Any,
-                           check: Any, base_identity: dict, paths: Any, n_keep: int | None, device: torch.device,
-                           client: Any | None, on_epoch: Any = None) -> tuple[Any, list[dict[str, Any]]]:
+                           check: Any, base_identity: dict, paths: Any, folder: Path, n_keep: int | None,
+                           device: torch.device, client: Any | None,
+                           on_epoch: Any = None) -> tuple[Any, list[dict[str, Any]]]:
     """Rounds 1 … ``train.aggregate.rounds`` of job ``name`` after its first fit.
 
     Parameters
@@ -483,6 +484,9 @@ def aggregate_and_finetune(cfg: Any, name: str, net: Any, first: Any, train_w: A
     base_identity : dict
         The first fit's resume identity (each round's adds the round and its data).
     paths : Paths
+    folder : Path
+        Where the rounds' shards, checkpoints and ``rounds.json`` are written (the job's
+        work folder; :func:`rwip.training.job.train_job` publishes them).
     n_keep : int or None
         Steps of each rollout that enter the loss (``train.drop_final``); None: all.
     device : torch.device
@@ -502,7 +506,6 @@ def aggregate_and_finetune(cfg: Any, name: str, net: Any, first: Any, train_w: A
     from rwip.training.loop import fit
 
     agg = cfg.train.aggregate
-    folder = paths.aggregate(name, write=True)
     settings_roll = RolloutSettings.from_config(cfg)
     nominal = load_plant_params(cfg, paths)
     history = list(first.history)
@@ -535,7 +538,7 @@ def aggregate_and_finetune(cfg: Any, name: str, net: Any, first: Any, train_w: A
             if on_epoch is not None:
                 on_epoch({**entry, "epoch": entry["epoch"] + offset})
 
-        # Beside the round's shards: a persisted stage output, so a killed round resumes.
+        # Beside the round's shards, in the work folder: a killed round resumes.
         ckpt = folder / f"checkpoint-round-{k:02d}.pt"
         result = fit(net, joined, val_w, round_settings, checkpoint=ckpt, config_hash=params_hash(identity),
                      on_epoch=numbered, check=check)

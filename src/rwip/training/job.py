@@ -6,7 +6,12 @@ Outputs in the model folder (``Paths.model(name, write=True)``)::
     config.yaml     the resolved configuration the model was trained with
     curve.csv       epoch, train_loss, val_loss (MSE, A²), val_success, val_margin
                     (closed-loop checks, blank between them): the DVC plot
-    checkpoint.pt   resume state (kept so a killed or extended run continues)
+
+The resume state is kept in the job's work folder ``.rwip/work/train@<name>``
+(:mod:`rwip.staging`): ``checkpoint.pt`` of the first fit and ``aggregate/`` with the
+rounds' shards and checkpoints, so that a killed or extended run (more epochs, more
+rounds) continues. The rounds' shards and ``rounds.json`` are published to
+``Paths.aggregate(name)``.
 
 ``metrics.json`` is written beside them by the stage launcher from the returned dict.
 """
@@ -31,6 +36,7 @@ from rwip.policies.exported import save_policy
 from rwip.policies.networks import PolicyNet, network_from_config
 from rwip.tracking import Tracker, params_hash
 from rwip.parallel import dask_client
+from rwip.staging import adopt, publish
 from rwip.training.aggregate import aggregate_and_finetune, write_summary
 from rwip.training.data import load_job_data
 from rwip.training.loop import FitResult, FitSettings, fit, resolve_device
@@ -132,6 +138,11 @@ def train_job(
 
     out = paths.model(name, write=True)
     out.mkdir(parents=True, exist_ok=True)
+    work = paths.work("train", name)
+    work.mkdir(parents=True, exist_ok=True)
+    agg_out, agg_work = paths.aggregate(name, write=True), work / "aggregate"
+    adopt(out / CHECKPOINT, work / CHECKPOINT)  # a model folder from before work folders
+    adopt(agg_out, agg_work)
     sel = tc.select
     identity = {
         "job": job.model_dump(), "arch": net.spec(), "data": data.fingerprint(),
@@ -160,7 +171,7 @@ def train_job(
         keys = ("train_loss", "val_loss", *CHECK_KEYS)
         tracker.log_metrics({k: entry[k] for k in keys if k in entry}, step=entry["epoch"])
 
-    result: FitResult = fit(net, train_w, val_w, settings, checkpoint=out / CHECKPOINT,
+    result: FitResult = fit(net, train_w, val_w, settings, checkpoint=work / CHECKPOINT,
                             config_hash=params_hash(identity), on_epoch=on_epoch, check=check)
     rounds: list[dict[str, Any]] = []
     first_fit_s, first_resumed = result.train_time_s, result.resumed_from
@@ -168,11 +179,12 @@ def train_job(
         net.load_state_dict(result.best_state)
         with dask_client(cfg.parallel) as client:
             result, rounds = aggregate_and_finetune(cfg, name, net, result, train_w, val_w, settings, check,
-                                                    identity, paths, keep, device, client, on_epoch)
+                                                    identity, paths, agg_work, keep, device, client, on_epoch)
         for r in rounds:
             tracker.log_metrics({f"aggregate_{k}": v for k, v in r.items() if k != "round"}, step=r["round"])
     # Always written (an empty list without aggregation): the folder is a stage output.
-    write_summary(paths.aggregate(name, write=True), rounds)
+    write_summary(agg_work, rounds)
+    publish(agg_work, agg_out, keep=True, exclude=("*.pt", ".writer.lock"))
     write_curve(out / CURVE_CSV, result.history)
 
     net.load_state_dict(result.best_state)
