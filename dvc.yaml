@@ -1,12 +1,14 @@
 # rwip pipeline. Each stage is `python -m rwip.stages.<stage>` run on the composed,
 # tracked params.yaml (generated from conf/ by DVC's Hydra composition).
 # Stage outputs are listed file by file so that each stage's metrics.json can sit in
-# the stage's own folder. No output is `persist`: interrupted stages resume from their
-# work folders under .rwip/work (not outputs), so DVC's run cache records and restores
-# every stage run (rwip.staging; README, "Experiments").
+# the stage's own folder. No output but check_config's stamp is `persist`: interrupted
+# stages resume from their work folders under .rwip/work (not outputs), so DVC's run
+# cache records and restores every stage run (rwip.staging; README, "What to commit").
 stages:
   # Upstream of everything (sysid_record depends on its constant output): a bad value
   # composed by `dvc exp run -S` stops here, before DVC removes any stage's outputs.
+  # The stamp alone is `persist`, so that a rejected value does not even remove it (this
+  # 3-second stage is then always run, never taken from the run cache).
   check_config:
     cmd: python -m rwip.stages.check_config --params params.yaml
     deps:
@@ -15,7 +17,7 @@ stages:
     params:
       - params.yaml:
     outs:
-      - data/check_config/valid.txt
+      - data/check_config/valid.txt: {persist: true}
 
   sysid_record:
     cmd: python -m rwip.stages.sysid_record --config-dir . --config-name params

@@ -60,6 +60,11 @@ def publish(work: Path, out: Path, keep: bool = False, exclude: Iterable[str] = 
         _remove(work)
 
 
+def discard(work: Path) -> None:
+    """Remove a work folder whose result has been published in full."""
+    _remove(Path(work))
+
+
 def _remove(path: Path) -> None:
     if path.is_dir() and not path.is_symlink():
         shutil.rmtree(path)

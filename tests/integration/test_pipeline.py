@@ -170,7 +170,8 @@ def test_without_the_lock_file_every_stage_comes_from_the_run_cache(pipeline):
     lock.unlink()
     try:
         out = sh(["dvc", "repro"], pipeline, timeout=600).stdout
-        assert not re.findall(r"Running stage '([^']+)'", out), out[-3000:]
+        # check_config always runs (its stamp is persist, dvc.yaml); nothing else does.
+        assert set(re.findall(r"Running stage '([^']+)'", out)) <= {"check_config"}, out[-3000:]
         assert "skipping run, checking out outputs" in out, out[-3000:]
     finally:
         lock.write_text(saved)

@@ -247,7 +247,7 @@ def test_the_stage_resumes_from_its_work_folder_after_dvc_deleted_the_outputs(tm
     assert gm["shards_resumed"] == 1 and gm["solved_this_run"] == 4
     out = tmp_path / "data/ocp/perturbed"
     published = _frames(out)
-    assert len(published[1]) == 6 and not (work / "meta").exists()  # moved, not copied
+    assert len(published[1]) == 6 and not work.exists()  # moved, not copied; nothing left to resume
     # As `dvc repro` after a change of a downstream-only parameter never does, but a hand
     # run may: run again with the outputs in place; nothing is solved twice.
     again = execute("generate", generate_stage.run, raw, paths)

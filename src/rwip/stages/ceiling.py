@@ -23,7 +23,7 @@ from rwip.evaluation.ceiling import ceiling_metrics, ceiling_spec, solve_ceiling
 from rwip.evaluation.protocols import all_groups
 from rwip.ocp import build_solver
 from rwip.parallel import dask_client
-from rwip.staging import adopt, publish
+from rwip.staging import adopt, discard, publish
 from rwip.stages._app import StageContext, launch
 
 log = logging.getLogger("rwip.ceiling")
@@ -50,6 +50,7 @@ def run(ctx: StageContext) -> dict[str, Any]:
         for part in ("steps", "meta"):
             if (work / part).exists():
                 publish(work / part, out / part)
+        discard(work)  # nothing left to resume
     metrics = {**ceiling_metrics(meta), **run_info}
     log.info("ceiling: %s of %s states achievable (%s infeasible, %s undecided), solve time median %.3f s",
              metrics.get("achievable"), metrics["n"], metrics.get("infeasible"), metrics.get("undecided"),

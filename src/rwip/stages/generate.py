@@ -23,7 +23,7 @@ from rwip.data.shards import ShardStore
 from rwip.ocp import OcpProblem, build_solver
 from rwip.ocp.generate import GenerateSpec, expert_box, generate_set, solver_settings
 from rwip.parallel import dask_client
-from rwip.staging import adopt, publish
+from rwip.staging import adopt, discard, publish
 from rwip.stages._app import StageContext, launch
 
 log = logging.getLogger("rwip.generate")
@@ -74,6 +74,7 @@ def run(ctx: StageContext) -> dict[str, Any]:
     if report.extra.get("complete"):
         for part in ("steps", "meta"):
             publish(work / part, out / part)
+        discard(work)  # nothing left to resume
     metrics = report.metrics()
     if report.solved_now:
         metrics["thesis_scale_estimate_min"] = THESIS_TOTAL * report.solve_wall / report.solved_now / 60.0
