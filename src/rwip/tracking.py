@@ -290,3 +290,51 @@ class Tracker:
             # pipeline moves what `models:/<name>@pipeline` serves.
             self._guard("set_registered_model_alias", client.set_registered_model_alias, name,
                         self.PIPELINE_ALIAS, str(version))
+
+
+def ui_url(base: str, experiment_id: str) -> str:
+    """The MLflow UI page of an experiment's runs table.
+
+    MLflow 3's UI opens in its GenAI mode (a "send your first trace" page); training
+    runs show under the "Model training" switch, which the UI takes from the
+    ``workflowType`` query parameter before its stored preference.
+    """
+    return f"{base.rstrip('/')}/#/experiments/{experiment_id}?workflowType=machine_learning"
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``python -m rwip.tracking ui [--port N] [--host H]``: the MLflow UI on the project's
+    store, printing the address of rwip's runs table first."""
+    import argparse
+    import sys
+
+    from mlflow.tracking import MlflowClient
+
+    from rwip.config import compose
+    from rwip.paths import project_root
+
+    ap = argparse.ArgumentParser(prog="python -m rwip.tracking", description=main.__doc__)
+    ap.add_argument("command", choices=["ui"])
+    ap.add_argument("--host", default="127.0.0.1")
+    ap.add_argument("--port", type=int, default=5000)
+    args = ap.parse_args(argv)
+    cfg = compose([])
+    root = project_root()
+    uri = tracking_uri(cfg.tracking, root)
+    exp = MlflowClient(tracking_uri=uri).get_experiment_by_name(cfg.tracking.experiment)
+    base = f"http://{args.host}:{args.port}"
+    if uri.startswith(("http://", "https://")):
+        base = uri
+    if exp is None:
+        print(f"no experiment {cfg.tracking.experiment!r} in {uri} yet (run a stage first); the UI opens at {base}")
+    else:
+        print(f"rwip's runs: {ui_url(base, exp.experiment_id)}", flush=True)
+    if uri.startswith(("http://", "https://")):
+        return  # a tracking server already serves its own UI
+    mlflow_bin = Path(sys.executable).with_name("mlflow")
+    os.execv(str(mlflow_bin), [str(mlflow_bin), "ui", "--backend-store-uri", uri, "--host", args.host,
+                               "--port", str(args.port)])
+
+
+if __name__ == "__main__":
+    main()

@@ -3,6 +3,7 @@ client reads it back; a headless browser finds the runs in the rendered UI."""
 
 from __future__ import annotations
 
+import re
 import shutil
 import signal
 import subprocess
@@ -80,9 +81,13 @@ def test_mlflow_ui_shows_the_runs_in_a_headless_browser(trained_against_server, 
         pytest.skip("headless Chromium not installed (bash scripts/setup.sh --test installs Debian's chromium)")
     from mlflow.tracking import MlflowClient
 
+    from rwip.tracking import ui_url
+
     url, _, _ = trained_against_server
     exp = MlflowClient(tracking_uri=url).get_experiment_by_name("rwip-server-test")
-    page = f"{url}/#/experiments/{exp.experiment_id}/runs"
+    # The page `python -m rwip.tracking ui` prints (MLflow 3 opens in GenAI mode, where
+    # an experiment's first page is "send your first trace", not its runs).
+    page = ui_url(url, exp.experiment_id)
     cmd = [
         browser, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
         "--disable-background-networking", "--disable-component-update", "--disable-sync",
@@ -96,6 +101,8 @@ def test_mlflow_ui_shows_the_runs_in_a_headless_browser(trained_against_server, 
             break
     assert "MLflow" in dom, dom[:500]
     assert "train@fnn_nominal" in dom, "run name not found in the rendered MLflow UI"
+    text = re.sub(r"<[^>]+>", " ", dom)
+    assert "Run Name" in text and "first trace" not in text  # the runs table, not the GenAI page
 
 
 def test_a_server_that_dies_in_the_middle_of_a_stage_costs_the_stage_nothing(tmp_path):
