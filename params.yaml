@@ -54,7 +54,7 @@ ocp:
   compile: true
   guess: lqr
   fallback: exact
-  window_box: false
+  window_box: true
   window_tighten: 0.98
 sampling:
   seed: 20240601
@@ -126,7 +126,7 @@ train:
   seed: 0
   device: auto
   num_threads: 1
-  drop_final: 1.0
+  drop_final: 0.0
   select:
     by: closed_loop
     every: 1

@@ -6,3 +6,7 @@ defaults:
   - thesis_4s
   - _self_
 terminal: lqr
+# The optimum bounded to filter.final's window wherever it can be (docs/ocp.md): the
+# filter then rejects only states the ceiling finds unachievable (agreement 100 % on 300
+# changed-parameter states, 86 % without), and the robust LSTM is no worse for it.
+window_box: true

@@ -8,9 +8,10 @@ seed: 0
 device: auto            # auto | cpu | cuda
 num_threads: 1          # torch CPU threads (0: all cores); 1 = same numbers on any machine, and
                         # fastest for these small matrices on a shared 2-core box (benchmarks/training.py)
-drop_final: 1.0         # s at the end of each trajectory left out of the loss: the 4 s optimum's end
-                        # arcs, which a stateful net learns and which undamp its final window
-                        # (docs/training.md, "The end of the horizon"); 0: all of it, as the thesis
+drop_final: 0.0         # s at the end of each trajectory left out of the loss. 0 (all of it, as the
+                        # thesis): the default expert is stabilising to its end. 1.0 for data of
+                        # ocp=thesis_4s, whose end arcs a stateful net learns and which undamp its
+                        # final window (docs/training.md, "The end of the horizon")
 select:                 # which epoch becomes the model (rwip.training.selection)
   by: closed_loop       # closed_loop: best success in closed loop from the validation trajectories'
                         # initial states (as `evaluate` scores it); val_loss: lowest MSE (thesis).

@@ -240,8 +240,8 @@ def test_the_stage_resumes_from_its_work_folder_after_dvc_deleted_the_outputs(tm
     raw = compose_dict(SMALL + ["key=perturbed", "parallel.n_workers=1"])
     paths = Paths(read_root=tmp_path, write_root=tmp_path)
     work = paths.work("generate", "perturbed")
-    cfg = compose(SMALL)
-    generate_set(_spec(cfg), ShardStore(work), max_shards=1, progress=False)  # the killed run
+    spec = generate_stage.generate_spec(compose(SMALL), paths, "perturbed")  # what the stage solves
+    generate_set(spec, ShardStore(work), max_shards=1, progress=False)  # the killed run
     assert not (tmp_path / "data/ocp/perturbed").exists()
     gm = execute("generate", generate_stage.run, raw, paths, metrics_dir=lambda c: c.paths.ocp(c.key, write=True))
     assert gm["shards_resumed"] == 1 and gm["solved_this_run"] == 4

@@ -92,7 +92,8 @@ def test_the_window_box_expert_settles_where_the_terminal_weight_alone_is_too_sl
     x0s = rng.uniform(-hi, hi, size=(10, 6))
     c = compose(["ocp.window_box=true"])
     box = expert_box(c)
-    assert box is not None and expert_box(compose([])) is None
+    # The default expert bounds its optimum; the thesis's OCP does not.
+    assert box is not None and expert_box(compose([])) == box and expert_box(compose(["ocp=thesis_4s"])) is None
     solver = build_solver(OcpProblem.from_config(c.ocp), c.ocp)
     plain, boxed, used, costs = [], [], [], []
     for x0 in x0s:

@@ -47,12 +47,13 @@ def run(cfg: Any) -> dict[str, Any]:
 
     rig_config(cfg)
     problem = OcpProblem.from_config(cfg.ocp)
+    n = problem.n_steps + 1
+    window_length(n, cfg.ocp.dt, cfg.evaluate.success.window, "evaluate.success.window")
+    # Before the box, which is made of filter.final: the error names the key to change.
+    window_length(n, cfg.ocp.dt, cfg.filter.final.window, "filter.final.window")
     box = expert_box(cfg)
     if box is not None:
         problem.window_box(box)
-    n = problem.n_steps + 1
-    window_length(n, cfg.ocp.dt, cfg.evaluate.success.window, "evaluate.success.window")
-    window_length(n, cfg.ocp.dt, cfg.filter.final.window, "filter.final.window")
     RolloutSettings.from_config(cfg)
     return {}
 
