@@ -44,3 +44,12 @@ def test_a_missing_params_file_is_named(tmp_path, capsys):
     with pytest.raises(SystemExit):
         check_config.main(["--params", str(tmp_path / "nope.yaml")])
     assert "nope.yaml: not found" in capsys.readouterr().err
+
+
+def test_a_broken_params_file_is_one_line(tmp_path, capsys):
+    bad = tmp_path / "params.yaml"
+    bad.write_text("ocp: [unclosed\n")
+    with pytest.raises(SystemExit) as exc:
+        check_config.main(["--params", str(bad)])
+    assert exc.value.code == 2
+    assert capsys.readouterr().err.startswith(f"config error: {bad}: not valid YAML")

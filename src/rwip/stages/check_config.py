@@ -65,7 +65,12 @@ def main(argv: list[str] | None = None) -> None:
             path = Path(args[1])
             if not path.exists():
                 raise ConfigError(f"config error: {path}: not found (write it with `python -m rwip.config > {path}`)")
-            raw = yaml.safe_load(path.read_text())
+            try:
+                raw = yaml.safe_load(path.read_text())
+            except yaml.YAMLError as exc:
+                raise ConfigError(f"config error: {path}: not valid YAML ({str(exc).splitlines()[0]})") from None
+            if not isinstance(raw, dict):
+                raise ConfigError(f"config error: {path}: not a mapping of configuration sections")
         else:
             raw = compose_dict(args)
         run(validate(raw))
