@@ -63,6 +63,7 @@ def scheduler(tmp_path):
             p.wait(timeout=60)
 
 
+@pytest.mark.slow  # ~45 s: run by .ci/run's second pass, keeping the default run under 15 min
 def test_a_real_scheduler_with_two_workers_gives_the_local_clusters_shards(scheduler, tmp_path):
     cfg = compose(SMALL)
     remote = SimpleNamespace(scheduler=scheduler, n_workers=None, threads_per_worker=1)
@@ -85,6 +86,7 @@ def test_a_real_scheduler_with_two_workers_gives_the_local_clusters_shards(sched
     assert ShardStore(tmp_path / "remote").manifest() == ShardStore(tmp_path / "local").manifest()
 
 
+@pytest.mark.slow  # Dask tries for its 30 s connect timeout
 def test_an_unreachable_scheduler_is_one_line_naming_the_key():
     from rwip.config import ConfigError
 
