@@ -54,13 +54,16 @@ def _warm(problem, settings) -> None:
     cached_solver(problem, **settings)
 
 
-def run_solver(solver, samples):
-    """Solve each sample; per-solve wall, CPU, iterations, success, cost."""
+def run_solver(solver, samples, after=None):
+    """Solve each sample; per-solve wall, CPU, iterations, success, cost. ``after(result)``
+    is called after each solve (e.g. to read the solver's own statistics)."""
     rows = []
     for s in samples:
         c0 = time.process_time()
         r = solver.solve(s.x0, s.params)
         rows.append((r.solve_time, time.process_time() - c0, r.iterations, r.success, r.cost, r.status))
+        if after is not None:
+            after(r)
     return rows
 
 
@@ -87,21 +90,22 @@ def sqp_rows(problem, cfg, nom, per, rows_nom, rows_per) -> list[str]:
     built = time.perf_counter() - t0
     out = []
     for label, samples, ref_rows in (("nominal", nom, rows_nom), ("perturbed", per, rows_per)):
-        rows, qp_share, qp_ms, jac_ms, sqp_it, fallbacks = [], [], [], [], [], 0
-        for s in samples:
-            c0 = time.process_time()
-            r = sqp.solve(s.x0, s.params)
-            rows.append((r.solve_time, time.process_time() - c0, r.iterations, r.success, r.cost, r.status))
-            st = sqp.last_stats()
-            fallbacks += r.fallback
-            if not r.fallback:
+        qp_share, qp_ms, jac_ms, sqp_it, fallbacks = [], [], [], [], []
+
+        def record(r) -> None:
+            fallbacks.append(r.fallback)
+            if not r.fallback:  # where the SQP's own time goes
+                st = sqp.last_stats()
                 qp_share.append(st["t_wall_QP"] / r.solve_time)
                 qp_ms.append(1e3 * st["t_wall_QP"] / max(1, st["n_call_QP"]))
                 jac_ms.append(1e3 * st["t_wall_nlp_jac_fg"] / max(1, st["n_call_nlp_jac_fg"]))
                 sqp_it.append(st["iter_count"])
+
+        rows = run_solver(sqp, samples, after=record)
+        n_fallbacks = sum(fallbacks)
         s_sqp, ref = summary(rows), summary(ref_rows[: len(rows)])
         rel = max(abs(a[4] - b[4]) / b[4] for a, b in zip(rows, ref_rows) if a[3] and b[3])
-        note = (f"{s_sqp['cpu_med'] / ref['cpu_med']:.2f}× chosen CPU; max rel. cost diff {rel:.1e}; {fallbacks} fallback(s) "
+        note = (f"{s_sqp['cpu_med'] / ref['cpu_med']:.2f}× chosen CPU; max rel. cost diff {rel:.1e}; {n_fallbacks} fallback(s) "
                 f"to ipopt_gn; without fallback: {np.median(sqp_it):.0f} SQP iterations, QP {np.median(qp_ms):.1f} ms each "
                 f"({100 * np.median(qp_share):.0f} % of the solve), Jacobian {np.median(jac_ms):.1f} ms; built in {built:.0f} s")
         print("sqp_hpipm", label, s_sqp, note, flush=True)

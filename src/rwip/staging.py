@@ -41,23 +41,22 @@ def publish(work: Path, out: Path, keep: bool = False, exclude: Iterable[str] = 
         Copy, keeping the work for a later run to continue from (a training's
         checkpoints); otherwise rename (same file system: atomic, no copy).
     exclude : iterable of str
-        Glob patterns of files not published (resume state such as ``*.pt``).
+        With ``keep``: glob patterns of files not copied (resume state such as ``*.pt``).
     """
     work, out = Path(work), Path(out)
+    if exclude and not keep:
+        raise ValueError("publish: exclude needs keep=True (a rename publishes everything)")
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.{os.getpid()}.publish")
     _remove(tmp)
-    if keep or exclude:
-        if work.is_dir():
-            shutil.copytree(work, tmp, ignore=shutil.ignore_patterns(*exclude) if exclude else None)
-        else:
-            shutil.copy2(work, tmp)
-    else:
+    if not keep:
         os.replace(work, tmp)
+    elif work.is_dir():
+        shutil.copytree(work, tmp, ignore=shutil.ignore_patterns(*exclude) if exclude else None)
+    else:
+        shutil.copy2(work, tmp)
     _remove(out)
     os.replace(tmp, out)
-    if not keep and exclude:
-        _remove(work)
 
 
 def discard(work: Path) -> None:

@@ -26,6 +26,15 @@ def test_publish_renames_or_copies_without_the_excluded_resume_state(tmp_path):
     assert not list(tmp_path.rglob("*.publish"))
 
 
+def test_a_rename_cannot_leave_files_out(tmp_path):
+    import pytest
+
+    (tmp_path / "w").mkdir()
+    with pytest.raises(ValueError, match="exclude needs keep=True"):
+        publish(tmp_path / "w", tmp_path / "o", exclude=("*.pt",))
+    assert (tmp_path / "w").exists() and not (tmp_path / "o").exists()
+
+
 def test_adopt_moves_a_finished_output_into_an_absent_work_folder_only(tmp_path):
     out, work = tmp_path / "out", tmp_path / "w" / "x"
     out.mkdir()

@@ -333,6 +333,15 @@ def _bounds(problem: OcpProblem, box: WindowBox | None = None) -> tuple[np.ndarr
     return lo, hi
 
 
+def _start(problem: OcpProblem, lbw: np.ndarray, ubw: np.ndarray, gx: np.ndarray, gu: np.ndarray,
+           box: WindowBox | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Variable bounds (the box's, if any) and the guess packed and clipped into them:
+    started inside the bounds (an interior point would push it anyway, less gently)."""
+    if box is not None:
+        lbw, ubw = _bounds(problem, box)
+    return lbw, ubw, np.clip(_pack(gx, gu), lbw, ubw)
+
+
 def _pack(gx: np.ndarray, gu: np.ndarray) -> np.ndarray:
     return np.concatenate([gu, gx[1:]], axis=1).ravel()
 
@@ -651,10 +660,7 @@ class IpoptSolver(OcpSolver):
         return self._fallback
 
     def _solve(self, x0, pvec, gx, gu, box):
-        lbw, ubw = (self._lbw, self._ubw) if box is None else _bounds(self.problem, box)
-        w0 = _pack(gx, gu)
-        # Start strictly inside the bounds (IPOPT would push it anyway, less gently).
-        w0 = np.clip(w0, lbw, ubw)
+        lbw, ubw, w0 = _start(self.problem, self._lbw, self._ubw, gx, gu, box)
         sol = self._solver(x0=w0, p=self.parameter(x0, pvec), lbx=lbw, ubx=ubw, lbg=0.0, ubg=0.0)
         st = self._solver.stats()
         x, u = _unpack(np.asarray(sol["x"]).ravel(), x0, self._n)
@@ -748,8 +754,7 @@ class SqpHpipmSolver(OcpSolver):
         return dict(self._solver.stats())
 
     def _solve(self, x0, pvec, gx, gu, box):
-        lbw, ubw = (self._lbw, self._ubw) if box is None else _bounds(self.problem, box)
-        w0 = np.clip(_pack(gx, gu), lbw, ubw)
+        lbw, ubw, w0 = _start(self.problem, self._lbw, self._ubw, gx, gu, box)
         sol = self._solver(x0=w0, p=self.parameter(x0, pvec), lbx=lbw, ubx=ubw, lbg=0.0, ubg=0.0)
         st = self._solver.stats()
         success = bool(st.get("success", False))
