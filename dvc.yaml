@@ -71,7 +71,7 @@ stages:
         - src/rwip/data/shards.py
         - src/rwip/data/trajectories.py
         - src/rwip/parallel.py
-        - src/rwip/evaluation/success.py
+        - src/rwip/criteria.py
         - src/rwip/stages/generate.py
       # Not `parallel`: the data do not depend on the worker count or the cluster.
       params:
@@ -98,7 +98,7 @@ stages:
         - data/ocp/${item}/steps
         - data/ocp/${item}/meta
         - src/rwip/data
-        - src/rwip/evaluation/success.py
+        - src/rwip/criteria.py
         - src/rwip/thesis.py
         - src/rwip/report/thesis_values.yaml
         - src/rwip/stages/filter.py
@@ -136,7 +136,7 @@ stages:
         # the closed-loop checks of train.select.by=closed_loop, and the aggregation
         # rounds' rollouts and expert labels (train.aggregate)
         - src/rwip/evaluation/rollout.py
-        - src/rwip/evaluation/success.py
+        - src/rwip/criteria.py
         - src/rwip/plant
         - src/rwip/ocp
         - src/rwip/policies/mpc.py
@@ -217,7 +217,7 @@ stages:
       - data/identify/plant.yaml
       - src/rwip/evaluation/ceiling.py
       - src/rwip/evaluation/protocols.py
-      - src/rwip/evaluation/success.py
+      - src/rwip/criteria.py
       - src/rwip/ocp
       - src/rwip/plant
       - src/rwip/casadi_build.py
@@ -289,8 +289,7 @@ stages:
       - src/rwip/rig
       - src/rwip/plant
       - src/rwip/policies
-      - src/rwip/evaluation/success.py
-      - src/rwip/ocp/cost.py
+      - src/rwip/criteria.py
       - src/rwip/thesis.py
       - src/rwip/report/thesis_values.yaml
       - src/rwip/stages/rig_trials.py
@@ -336,7 +335,7 @@ stages:
       - data/rig_trials/figures
       - src/rwip/report
       - src/rwip/thesis.py
-      - src/rwip/ocp/cost.py          # its docstring is the cost definition in Methods
+      - src/rwip/criteria.py           # its docstring is the cost definition in Methods
       - src/rwip/evaluation/stats.py
       - src/rwip/evaluation/figures.py
       - src/rwip/stages/report.py

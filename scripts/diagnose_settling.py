@@ -21,10 +21,10 @@ import torch
 import yaml
 
 from rwip.config.schema import validate
+from rwip.criteria import settling_margin, window_ok, window_peaks
 from rwip.evaluation.policies import PolicyFactory
 from rwip.evaluation.rollout import RolloutSettings, rollout
 from rwip.evaluation.run import load_sets
-from rwip.evaluation.success import settling_margin, window_ok, window_peaks
 from rwip.paths import Paths
 from rwip.plant import Plant
 from rwip.training.selection import MARGIN_CAP

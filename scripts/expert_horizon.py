@@ -27,10 +27,10 @@ import time
 import numpy as np
 
 from rwip.config import compose
+from rwip.criteria import is_success
 from rwip.evaluation.ceiling import ceiling_spec, select_states, solve_ceiling_shard
 from rwip.evaluation.protocols import random_groups
 from rwip.evaluation.stats import wilson_interval
-from rwip.evaluation.success import is_success
 from rwip.ocp import OcpProblem, build_solver
 
 

@@ -21,12 +21,12 @@ from pathlib import Path
 import numpy as np
 
 from rwip.config import compose
+from rwip.criteria import window_ok
 from rwip.data.shards import ShardStore
 from rwip.data.trajectories import PARAM_COLUMNS, X0_COLUMNS, to_arrays
 from rwip.evaluation.ceiling import ceiling_spec, solve_ceiling_shard
 from rwip.evaluation.protocols import KEY_COLUMNS
 from rwip.evaluation.stats import wilson_interval
-from rwip.evaluation.success import window_ok
 
 
 def main(folders: list[Path], n: int, overrides: list[str]) -> None:

@@ -35,7 +35,7 @@ import logging
 import os
 from typing import Any, Callable, Iterable, Iterator
 
-from rwip.config.schema import ConfigError
+from rwip.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
@@ -72,7 +72,7 @@ def dask_client(parallel: Any) -> Iterator[Any]:
             client = Client(parallel.scheduler, timeout="30s")
         except (OSError, TimeoutError) as exc:
             raise ConfigError(
-                f"config error: parallel.scheduler: cannot reach {parallel.scheduler!r} ({exc})"
+                "parallel.scheduler", f"cannot reach {parallel.scheduler!r} ({exc})"
             ) from None
         log.info("dask: connected to %s (%d workers)", parallel.scheduler, len(client.scheduler_info()["workers"]))
         try:

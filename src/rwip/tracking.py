@@ -83,7 +83,7 @@ def preflight(uri: str, timeout: float = PREFLIGHT_TIMEOUT_S) -> None:
     """Check once, with a short timeout, that a tracking server answers.
 
     Only ``http(s)://`` URIs are checked (MLflow's ``/health``); local stores need no
-    server. Raises :class:`rwip.config.schema.ConfigError` with one line naming the
+    server. Raises :class:`rwip.errors.ConfigError` with one line naming the
     URI and where it came from, before the stage has done any work.
     """
     if not uri.startswith(("http://", "https://")):
@@ -91,7 +91,7 @@ def preflight(uri: str, timeout: float = PREFLIGHT_TIMEOUT_S) -> None:
     import urllib.error
     import urllib.request
 
-    from rwip.config.schema import ConfigError
+    from rwip.errors import ConfigError
 
     source = "MLFLOW_TRACKING_URI" if os.environ.get("MLFLOW_TRACKING_URI") else "tracking.uri"
     try:
@@ -102,7 +102,7 @@ def preflight(uri: str, timeout: float = PREFLIGHT_TIMEOUT_S) -> None:
     except (OSError, ValueError) as exc:
         reason = getattr(exc, "reason", exc)
         raise ConfigError(
-            f"config error: {source}: no MLflow server answers at {uri} within {timeout:g} s ({reason}); start "
+            source, f"no MLflow server answers at {uri} within {timeout:g} s ({reason}); start "
             "it, unset MLFLOW_TRACKING_URI to use the project's local store, or set tracking.enabled=false"
         ) from None
 

@@ -88,7 +88,7 @@ def test_a_real_scheduler_with_two_workers_gives_the_local_clusters_shards(sched
 
 @pytest.mark.slow  # Dask tries for its 30 s connect timeout
 def test_an_unreachable_scheduler_is_one_line_naming_the_key():
-    from rwip.config import ConfigError
+    from rwip.errors import ConfigError
 
     dead = SimpleNamespace(scheduler="tcp://127.0.0.1:9", n_workers=None, threads_per_worker=1)
     with pytest.raises(ConfigError, match=r"config error: parallel.scheduler: cannot reach 'tcp://127.0.0.1:9'"):

@@ -89,7 +89,7 @@ def test_draws_are_reproducible_per_rollout_and_honour_each_range_edges_included
 
 
 def test_a_range_outside_what_the_rig_allows_is_refused_naming_the_key():
-    from rwip.config import ConfigError
+    from rwip.errors import ConfigError
 
     with pytest.raises(ConfigError, match="train.aggregate.plants.mass_frac"):
         compose(SHORT + ["train.aggregate.plants.mass_frac=[0,1.5]"])
@@ -167,7 +167,7 @@ def test_a_resumed_round_writes_bitwise_the_same_shards(cfg, net, round_folder, 
 
 
 def test_another_network_does_not_resume_the_round_of_the_first(cfg, net, round_folder):
-    from rwip.data.trajectories import DataError
+    from rwip.errors import DataError
 
     folder, _ = round_folder
     other = build_network(cfg, "lstm")

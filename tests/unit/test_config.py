@@ -7,8 +7,9 @@ import re
 import pytest
 import yaml
 
-from rwip.config import ConfigError, compose
+from rwip.config import compose
 from rwip.config.load import compose_dict
+from rwip.errors import ConfigError
 from rwip.paths import conf_dir, project_root
 
 
@@ -64,7 +65,7 @@ def test_bad_values_stop_with_one_line_naming_the_key(override, key):
     ("sampling.phidot_max=400", "sampling.phidot_max"),
 ])
 def test_ranges_beyond_what_the_rig_and_physics_allow_are_refused(override, key):
-    from rwip.config import ConfigError
+    from rwip.errors import ConfigError
 
     with pytest.raises(ConfigError, match=rf"config error: {re.escape(key)}"):
         compose([override])

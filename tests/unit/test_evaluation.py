@@ -7,14 +7,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from rwip.config import ConfigError
-from rwip.evaluation import (
-    RolloutSettings, blown_up, evaluate_policy, is_success, load_test_set, rollout, score, wilson_interval,
-    window_ok,
-)
-from rwip.evaluation.success import settling_margin
+from rwip.criteria import blown_up, is_success, settling_margin, window_ok
+from rwip.errors import ConfigError, DataError
+from rwip.evaluation import RolloutSettings, evaluate_policy, load_test_set, rollout, score, wilson_interval
 from rwip.evaluation.data import TEST_META
-from rwip.data.trajectories import DataError
 from rwip.paths import Paths
 from rwip.plant import N_PARAMS, Plant, PlantParams
 from rwip.policies import LinearPolicy, ZeroPolicy, lqr_policy

@@ -14,10 +14,10 @@ import numpy as np
 import pandas as pd
 
 from rwip.config import compose
+from rwip.criteria import trajectory_cost
 from rwip.data.trajectories import X0_COLUMNS, params_columns, steps_frame, write_parquet
 from rwip.evaluation.data import TEST_META, TEST_STEPS
 from rwip.evaluation.rollout import RolloutSettings, rollout
-from rwip.ocp.cost import trajectory_cost
 from rwip.plant import Plant, PlantParams
 from rwip.policies import lqr_policy
 

@@ -8,8 +8,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from rwip.config import ConfigError
 from rwip.config.load import compose_dict
+from rwip.errors import ConfigError
 from rwip.evaluation.run import RESULTS, run_evaluation
 from rwip.evaluation.stats import wilson_interval
 from rwip.paths import Paths

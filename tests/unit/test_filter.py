@@ -6,10 +6,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from rwip.config import ConfigError, compose
+from rwip.config import compose
+from rwip.criteria import window_ok
 from rwip.data.filtering import apply_rules, settled
 from rwip.data.split import split_ids
-from rwip.evaluation.success import window_ok
+from rwip.errors import ConfigError
 
 
 @pytest.fixture(scope="module")

@@ -9,11 +9,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from rwip.config import ConfigError, compose
+from rwip.config import compose
 from rwip.config.load import compose_dict
 from rwip.data.shards import ShardStore, shard_ranges
 from rwip.data.split import TEST_META, TEST_STEPS, TRAIN_META, TRAIN_STEPS
-from rwip.data.trajectories import PARAM_COLUMNS, X0_COLUMNS, DataError, read_parquet
+from rwip.data.trajectories import PARAM_COLUMNS, X0_COLUMNS, read_parquet
+from rwip.errors import ConfigError
+from rwip.errors import DataError
 from rwip.ocp import OcpProblem
 from rwip.ocp.generate import GenerateSpec, generate_set, solver_settings
 from rwip.ocp.sampling import sample_trajectory
@@ -223,8 +225,8 @@ def test_a_window_box_expert_is_its_own_configuration_and_says_which_optima_are_
     meta = report.meta
     assert meta["boxed"].dtype == bool and meta["boxed"].any()
     steps, _ = ShardStore(tmp_path / "boxed").read()
+    from rwip.criteria import is_success
     from rwip.data.trajectories import to_arrays
-    from rwip.evaluation.success import is_success
 
     _, x, _ = to_arrays(steps)
     ok = is_success(x, boxed_cfg.ocp.dt, boxed_cfg.evaluate.success)

@@ -9,8 +9,10 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from rwip.config import ConfigError, compose
-from rwip.ocp import OcpProblem, build_solver, trajectory_cost
+from rwip.config import compose
+from rwip.criteria import trajectory_cost
+from rwip.errors import ConfigError
+from rwip.ocp import OcpProblem, build_solver
 from rwip.ocp.solver import SOLVERS, IpoptSolver
 from rwip.plant import Plant, PlantParams
 
@@ -58,7 +60,7 @@ def test_the_stabilising_expert_settles_where_the_thesis_ocp_drifts_off(cfg, nom
     box: the 4 s optimum without a terminal weight lets the state drift out of the success
     window in its last half-second on some of them; with the plant's own Riccati weight
     every one settles (the measurement behind the default: docs/ocp.md)."""
-    from rwip.evaluation.success import is_success
+    from rwip.criteria import is_success
 
     plant = nominal.perturbed(0.0, 0.8, 1.0, holder_height=cfg.plant.mass_holder_height)
     rng = np.random.default_rng(12)
@@ -83,7 +85,7 @@ def test_the_window_box_expert_settles_where_the_terminal_weight_alone_is_too_sl
     stabilising expert's feedback is slow): with ocp.window_box the data's optimum meets
     filter.final's window wherever the bounded problem is feasible, and it costs little
     more; without it some optima are still outside the window at 3.5 s."""
-    from rwip.evaluation.success import is_success
+    from rwip.criteria import is_success
     from rwip.ocp.generate import expert_box, solve_expert
 
     plant = nominal.perturbed(0.3, 0.8, 1.0, holder_height=cfg.plant.mass_holder_height).to_vector()
@@ -144,8 +146,8 @@ def test_the_terminal_weight_removes_the_end_arcs_of_the_finite_horizon_feedback
     Riccati gain of the thesis's 4 s problem collapses over its last second (the end
     arcs the networks imitated); started from the stabilising expert's terminal P it is
     the stationary LQR gain at every step (to the RK4-vs-ZOH discretisation)."""
-    from rwip.policies.base import lqr_gain
     from rwip.plant import Plant as NumericPlant
+    from rwip.policies.base import lqr_gain
 
     c = compose(["plant.source=config"])
     problem = OcpProblem.from_config(c.ocp)
@@ -321,7 +323,7 @@ def test_terminal_lqr_optimum_agrees_across_solvers_and_keeps_the_thesis_key(nom
 def test_terminal_lqr_expert_settles_where_the_thesis_ocp_drifts_off(nominal):
     from types import SimpleNamespace
 
-    from rwip.evaluation.success import is_success
+    from rwip.criteria import is_success
 
     # An open-loop-stable, soft plant (springs -20 %) and 12 states of the sampling box:
     # without a terminal weight the 4 s optimum lets the state drift in its last second.

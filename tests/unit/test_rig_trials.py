@@ -9,8 +9,9 @@ import pandas as pd
 import pytest
 import yaml
 
-from rwip.config import ConfigError, compose, load_plant_params
+from rwip.config import compose, load_plant_params
 from rwip.config.load import compose_dict
+from rwip.errors import ConfigError
 from rwip.paths import Paths
 from rwip.plant import Plant
 from rwip.policies import lqr_policy

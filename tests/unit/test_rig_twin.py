@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from rwip.config import ConfigError, compose
+from rwip.config import compose
+from rwip.errors import ConfigError
 from rwip.plant import Plant
 from rwip.rig.base import StateEstimator, body_rates, encoder_resolution
 from rwip.rig.config import rig_config

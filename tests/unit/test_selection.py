@@ -13,10 +13,10 @@ import torch
 
 from rwip.config import compose
 from rwip.config.load import compose_dict
+from rwip.criteria import is_success, settling_margin
+from rwip.criteria import trajectory_cost
 from rwip.data.windows import WindowSet, split_by_trajectory
 from rwip.evaluation.rollout import RolloutSettings
-from rwip.evaluation.success import is_success, settling_margin
-from rwip.ocp.cost import trajectory_cost
 from rwip.paths import Paths
 from rwip.plant import Plant, simulate
 from rwip.policies.base import ZeroPolicy
@@ -172,7 +172,7 @@ def test_stage_selects_in_closed_loop_and_records_it(cfg, tmp_path):
 
 
 def test_drop_final_leaves_the_end_of_every_trajectory_out_of_the_loss_not_the_checks(cfg, tmp_path, monkeypatch):
-    from rwip.config import ConfigError
+    from rwip.errors import ConfigError
     from rwip.stages._app import execute
     from rwip.stages.train import run
     from rwip.training import selection

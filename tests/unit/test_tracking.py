@@ -6,8 +6,8 @@ import pytest
 
 from rwip.config import compose
 from rwip.config.load import compose_dict
-from rwip.stages._app import execute
 from rwip.paths import Paths
+from rwip.stages._app import execute
 from rwip.tracking import flatten
 
 
@@ -60,7 +60,7 @@ def _closed_port() -> int:
 def test_an_unreachable_server_stops_the_stage_at_once_with_one_line(tmp_path, monkeypatch):
     import time
 
-    from rwip.config import ConfigError
+    from rwip.errors import ConfigError
 
     monkeypatch.setenv("MLFLOW_TRACKING_URI", f"http://127.0.0.1:{_closed_port()}")
     ran = []

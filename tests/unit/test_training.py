@@ -10,10 +10,12 @@ import numpy as np
 import pytest
 import torch
 
-from rwip.config import ConfigError, compose
+from rwip.config import compose
 from rwip.config.load import compose_dict
-from rwip.data.trajectories import DataError, read_parquet, write_parquet
+from rwip.data.trajectories import read_parquet, write_parquet
 from rwip.data.windows import SequenceSet, WindowSet, split_by_trajectory
+from rwip.errors import ConfigError
+from rwip.errors import DataError
 from rwip.paths import Paths
 from rwip.policies.exported import load_policy
 from rwip.training import FitSettings, build_network, evaluate_loss, fit, train_job

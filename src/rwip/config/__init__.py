@@ -1,6 +1,6 @@
 """Configuration: the typed schema, composition of ``conf/`` and the plant it selects."""
 
-from rwip.config.schema import ConfigError, RwipConfig, validate
 from rwip.config.load import compose, load_plant_params
+from rwip.config.schema import RwipConfig, validate
 
-__all__ = ["ConfigError", "RwipConfig", "validate", "compose", "load_plant_params"]
+__all__ = ["RwipConfig", "validate", "compose", "load_plant_params"]

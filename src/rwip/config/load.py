@@ -7,7 +7,8 @@ from typing import Any, Sequence
 
 import yaml
 
-from rwip.config.schema import ConfigError, RwipConfig, validate
+from rwip.config.schema import RwipConfig, validate
+from rwip.errors import ConfigError
 from rwip.paths import Paths, conf_dir
 from rwip.plant.params import PlantParams
 
@@ -44,7 +45,7 @@ def load_plant_params(cfg: RwipConfig, paths: Paths | None = None) -> PlantParam
     path = (paths or Paths.tracked()).identified_plant()
     if not path.exists():
         raise ConfigError(
-            f"config error: plant.source: 'identified' needs {path} (run the identify stage, "
+            "plant.source", f"'identified' needs {path} (run the identify stage, "
             "or set plant.source=config)"
         )
     data = yaml.safe_load(path.read_text())

@@ -1,7 +1,7 @@
 """Typed schema of the whole configuration, validated at the start of every stage.
 
 A wrong key or an impossible value stops with one line naming the key and what is
-allowed (:class:`ConfigError`). Sections mirror the Hydra groups in ``conf/``.
+allowed (:class:`rwip.errors.ConfigError`). Sections mirror the Hydra groups in ``conf/``.
 """
 
 from __future__ import annotations
@@ -11,11 +11,8 @@ from typing import Any, Literal, Mapping
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from rwip.errors import ConfigError
 from rwip.plant.params import PlantParams
-
-
-class ConfigError(ValueError):
-    """A configuration value is wrong; the message names the key."""
 
 
 class _Section(BaseModel):
@@ -466,7 +463,7 @@ def validate(cfg: Mapping[str, Any]) -> RwipConfig:
         if " " in msg and (msg.startswith(key + ".") or (key == "config" and named)):
             # a cross-field rule already names its keys
             key, msg = first, msg.split(" ", 1)[1]
-        raise ConfigError(f"config error: {key}: {msg}{shown}") from None
+        raise ConfigError(key, f"{msg}{shown}") from None
     # The rig's sections depend on its kind; rwip.rig validates them (all stages, so a
     # typo under rig.* is caught before hours of OCP solving, not at the rig stage).
     from rwip.rig.config import rig_config

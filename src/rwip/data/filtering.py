@@ -12,7 +12,7 @@ applied in this order (each counted on what the previous ones kept, and also alo
 ``final`` (``filter.final``)
     Settled near upright at the end of the horizon: |θ1|, |θ2| ≤ theta_max and
     |θ̇1|, |θ̇2| ≤ thetadot_max on every sample of the final window. This is exactly the
-    evaluation's success criterion (:func:`rwip.evaluation.success.window_ok`, the one
+    evaluation's success criterion (:func:`rwip.criteria.window_ok`, the one
     definition of both), so every test initial state is one where the OCP itself
     succeeds and a policy's success is judged by the same rule as the data.
 ``cost_outlier`` (``filter.cost_outlier_mad``, null to disable)
@@ -31,8 +31,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from rwip.data.trajectories import DataError
-from rwip.evaluation.success import window_ok
+from rwip.criteria import window_ok
+from rwip.errors import DataError
 
 RULES: tuple[str, ...] = ("converged", "constraints", "final", "cost_outlier")
 

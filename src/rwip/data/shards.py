@@ -46,7 +46,8 @@ import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
 
-from rwip.data.trajectories import DataError, read_parquet, write_parquet
+from rwip.data.trajectories import read_parquet, write_parquet
+from rwip.errors import DataError
 
 log = logging.getLogger(__name__)
 

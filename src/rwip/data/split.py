@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from rwip.config.schema import ConfigError
 from rwip.data.trajectories import write_parquet
+from rwip.errors import ConfigError
 
 TRAIN_STEPS = "train.parquet"
 TRAIN_META = "train_meta.parquet"
@@ -51,7 +51,7 @@ def split_ids(clean_ids: np.ndarray, test_size: int, seed: int) -> tuple[np.ndar
     ids = np.sort(np.asarray(clean_ids, dtype=np.int64))
     if test_size >= len(ids):
         raise ConfigError(
-            f"config error: filter.test_size: {test_size} test trajectories need more than the "
+            "filter.test_size", f"{test_size} test trajectories need more than the "
             f"{len(ids)} clean ones (generate more, or lower filter.test_size)"
         )
     rng = np.random.default_rng(seed)

@@ -23,16 +23,13 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from rwip.errors import DataError
 from rwip.plant.model import INPUT_NAMES, STATE_NAMES
 from rwip.plant.params import N_PARAMS, PARAM_NAMES, PlantParams
 
 STEP_COLUMNS: tuple[str, ...] = ("traj_id", "k", "t", *STATE_NAMES, *INPUT_NAMES)
 X0_COLUMNS: tuple[str, ...] = tuple(f"x0_{n}" for n in STATE_NAMES)
 PARAM_COLUMNS: tuple[str, ...] = tuple(f"p_{n}" for n in PARAM_NAMES)
-
-
-class DataError(RuntimeError):
-    """A data file is missing, unreadable or lacks required columns; names the file."""
 
 
 def steps_frame(traj_ids: Sequence[int], x: np.ndarray, u: np.ndarray, dt: float) -> pd.DataFrame:

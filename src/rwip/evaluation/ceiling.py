@@ -46,11 +46,11 @@ from typing import Any, Callable
 import numpy as np
 import pandas as pd
 
-from rwip.config.schema import ConfigError
+from rwip.criteria import is_success
 from rwip.data.shards import ShardStore, shard_ranges
 from rwip.data.trajectories import PARAM_COLUMNS, X0_COLUMNS, steps_frame
+from rwip.errors import ConfigError
 from rwip.evaluation.protocols import KEY_COLUMNS, StateGroup
-from rwip.evaluation.success import is_success
 from rwip.ocp.problem import OcpProblem, WindowBox
 from rwip.ocp.solver import cached_solver
 from rwip.parallel import map_tasks
@@ -131,7 +131,7 @@ def ceiling_spec(cfg: Any, groups: list[StateGroup]) -> CeilingSpec:
     settings = {"solver": ocp.solver, "tol": ocp.tol, "max_iter": ocp.max_iter, "max_cpu_time": c.max_cpu_time,
                 "compile": ocp.compile, "guess": ocp.guess, "fallback": ocp.fallback}
     if settings["solver"] == "opti_naive":
-        raise ConfigError("config error: ocp.solver: the ceiling needs ipopt_gn, ipopt_exact or sqp_hpipm (opti_naive, the "
+        raise ConfigError("ocp.solver", "the ceiling needs ipopt_gn, ipopt_exact or sqp_hpipm (opti_naive, the "
                           "benchmark baseline, takes no window box)")
     return CeilingSpec(
         # Feasibility does not depend on the cost's terminal weight: the ceiling is a property

@@ -6,7 +6,7 @@
   trajectories, ``i1, i2`` NaN on each final row;
 * ``test_meta.parquet`` — one row per ``traj_id``: ``x0_*``, the plant parameters
   ``p_*`` in :data:`rwip.plant.PARAM_NAMES` order and ``cost`` (the optimum's
-  :func:`rwip.ocp.cost.trajectory_cost`).
+  :func:`rwip.criteria.trajectory_cost`).
 
 The evaluation uses the first ``n`` trajectories in the metadata's row order.
 """

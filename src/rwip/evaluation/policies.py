@@ -30,7 +30,7 @@ import logging
 from pathlib import Path
 from typing import Any
 
-from rwip.config.schema import ConfigError
+from rwip.errors import ConfigError
 from rwip.evaluation.data import TestSet
 from rwip.paths import Paths
 from rwip.plant.params import PlantParams
@@ -104,13 +104,13 @@ class PolicyFactory:
             mpc, ocp = self.cfg.evaluate.mpc, self.cfg.ocp
             if not _grid_multiple(mpc.horizon, ocp.dt):
                 raise ConfigError(
-                    f"config error: evaluate.mpc.horizon: ({mpc.horizon}) must be a multiple of ocp.dt ({ocp.dt})"
+                    "evaluate.mpc.horizon", f"({mpc.horizon}) must be a multiple of ocp.dt ({ocp.dt})"
                 )
             try:
                 from rwip.ocp import OcpProblem, build_solver
             except ImportError as exc:
                 raise ConfigError(
-                    f"config error: evaluate.policies: 'mpc' needs the OCP solver (rwip.ocp): {exc}"
+                    "evaluate.policies", f"'mpc' needs the OCP solver (rwip.ocp): {exc}"
                 ) from None
             problem = OcpProblem.from_config(ocp, horizon=mpc.horizon)
             self._mpc_solver = build_solver(problem, ocp, max_cpu_time=mpc.max_cpu_time)
@@ -122,7 +122,7 @@ class PolicyFactory:
             folder = self.paths.model(name)
             if not folder.exists():
                 raise ConfigError(
-                    f"config error: evaluate.policies: '{name}' is not a built-in policy ({', '.join(BUILTIN)}) "
+                    "evaluate.policies", f"'{name}' is not a built-in policy ({', '.join(BUILTIN)}) "
                     f"and its model folder {folder} does not exist (train it: dvc repro train@{name})"
                 )
             from rwip.policies.exported import load_policy
@@ -137,7 +137,7 @@ class PolicyFactory:
             if not p.is_absolute():
                 p = self.paths.read_root / p
             if not p.exists():
-                raise ConfigError(f"config error: evaluate.extra_policies: {p} does not exist")
+                raise ConfigError("evaluate.extra_policies", f"{p} does not exist")
             from rwip.policies.exported import load_policy
 
             self._loaded[label] = load_policy(p, name=label)

@@ -31,14 +31,15 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from rwip.config.schema import ConfigError
-from rwip.data.trajectories import DataError, write_parquet
+from rwip.criteria import settling_margin
+from rwip.data.trajectories import write_parquet
+from rwip.errors import ConfigError
+from rwip.errors import DataError
 from rwip.evaluation.ceiling import VERDICTS
 from rwip.evaluation.policies import PolicyFactory, policy_specs
 from rwip.evaluation.protocols import KEY_COLUMNS, StateGroup, all_groups
 from rwip.evaluation.rollout import RolloutSettings, rollout, score
 from rwip.evaluation.stats import mcnemar_exact, wilson_interval
-from rwip.evaluation.success import settling_margin
 from rwip.plant.plant import Plant
 from rwip.tracking import Tracker
 
@@ -118,7 +119,7 @@ def run_policies(cfg: Any, groups: list[StateGroup], factory: PolicyFactory, set
         seconds[label] = time.perf_counter() - t0
         log.info("robustness: %s in %.1f s", label, seconds[label])
     if not frames:
-        raise ConfigError("config error: evaluate.policies: nothing to run on the robustness protocols")
+        raise ConfigError("evaluate.policies", "nothing to run on the robustness protocols")
     out = pd.concat(frames, ignore_index=True)
     front = ["policy", *KEY_COLUMNS]
     return out[front + [c for c in out.columns if c not in front]], seconds

@@ -17,9 +17,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from rwip.criteria import blown_up, is_success, window_ok
+from rwip.criteria import trajectory_cost
 from rwip.data.trajectories import PARAM_COLUMNS, X0_COLUMNS
-from rwip.evaluation.success import blown_up, is_success, window_ok
-from rwip.ocp.cost import trajectory_cost
 from rwip.plant.plant import Plant
 from rwip.plant.simulate import SimulationResult, simulate
 from rwip.policies.base import Policy

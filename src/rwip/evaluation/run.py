@@ -25,8 +25,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from rwip.config.schema import ConfigError
 from rwip.data.trajectories import write_parquet
+from rwip.errors import ConfigError
 from rwip.evaluation import figures
 from rwip.evaluation.data import TestSet, load_test_set
 from rwip.evaluation.policies import BUILTIN, PolicyFactory, policy_specs
@@ -94,7 +94,7 @@ def load_sets(cfg: Any, paths: Paths) -> dict[str, TestSet]:
     for name in cfg.evaluate.sets:
         if name not in known:
             raise ConfigError(
-                f"config error: evaluate.sets: unknown set {name!r} (sampling.sets has {', '.join(sorted(known))})"
+                "evaluate.sets", f"unknown set {name!r} (sampling.sets has {', '.join(sorted(known))})"
             )
         out[name] = load_test_set(paths.clean(name), name, cfg.evaluate.n_test, cfg.ocp.n_steps)
     return out
@@ -155,7 +155,7 @@ def run_evaluation(cfg: Any, paths: Paths, out_dir: Path, tracker: Tracker | Non
             log.info("%s on %s: %d/%d successful in %.2f s", label, set_name, int(df["success"].sum()),
                      len(df), seconds)
     if not frames:
-        raise ConfigError("config error: evaluate.policies: nothing was evaluated "
+        raise ConfigError("evaluate.policies", "nothing was evaluated "
                           "(only mpc, with evaluate.mpc.n_traj = 0)")
     results = pd.concat(frames, ignore_index=True)
     write_parquet(results, out_dir / RESULTS)

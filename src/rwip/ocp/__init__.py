@@ -5,12 +5,11 @@
 >>> res = solver.solve(x0, params)                    # doctest: +SKIP
 """
 
-from rwip.ocp.cost import trajectory_cost
 from rwip.ocp.guess import lqr_rollout_guess
 from rwip.ocp.problem import OcpProblem
 from rwip.ocp.solver import SOLVERS, OcpResult, OcpSolver, build_solver, cached_solver
 
 __all__ = [
     "OcpProblem", "OcpResult", "OcpSolver", "build_solver", "cached_solver", "SOLVERS",
-    "trajectory_cost", "lqr_rollout_guess",
+    "lqr_rollout_guess",
 ]

@@ -10,7 +10,7 @@ Discrete problem on the grid ``t_k = k·dt``, ``k = 0..N`` (``N = horizon / dt``
 With ``terminal="lqr"`` the last term ``dt·x_N'Qx_N`` becomes ``x_N'P x_N``, P the
 plant's own discrete Riccati solution (a third solver parameter).
 
-``J`` is :func:`rwip.ocp.cost.trajectory_cost` (the same function scores every
+``J`` is :func:`rwip.criteria.trajectory_cost` (the same function scores every
 policy), ``F`` is :meth:`rwip.plant.Plant.casadi_rk4` and ``p`` the plant parameter
 vector (a second solver parameter), so one solver serves every plant.
 
@@ -25,17 +25,17 @@ from typing import Any
 
 import numpy as np
 
-from rwip.config.schema import ConfigError
+from rwip.errors import ConfigError
 
 
 def _validated_grid(horizon: float, dt: float) -> int:
     if not dt > 0:
-        raise ConfigError(f"config error: ocp.dt: must be > 0 (got {dt!r})")
+        raise ConfigError("ocp.dt", f"must be > 0 (got {dt!r})")
     if not horizon > 0:
-        raise ConfigError(f"config error: ocp.horizon: must be > 0 (got {horizon!r})")
+        raise ConfigError("ocp.horizon", f"must be > 0 (got {horizon!r})")
     n = int(round(horizon / dt))
     if n < 1 or abs(n * dt - horizon) > 1e-9 * max(1.0, horizon):
-        raise ConfigError(f"config error: ocp.horizon: ({horizon}) must be a multiple of ocp.dt ({dt})")
+        raise ConfigError("ocp.horizon", f"({horizon}) must be a multiple of ocp.dt ({dt})")
     return n
 
 
@@ -75,9 +75,9 @@ class WindowBox:
     def __post_init__(self) -> None:
         for name in ("window", "theta_max", "thetadot_max"):
             if not getattr(self, name) > 0:
-                raise ConfigError(f"config error: {self.key}.{name}: must be > 0 (got {getattr(self, name)!r})")
+                raise ConfigError(f"{self.key}.{name}", f"must be > 0 (got {getattr(self, name)!r})")
         if not 0 < self.tighten <= 1:
-            raise ConfigError(f"config error: {self.key}.tighten: must lie in (0, 1] (got {self.tighten!r})")
+            raise ConfigError(f"{self.key}.tighten", f"must lie in (0, 1] (got {self.tighten!r})")
 
 
 @dataclass(frozen=True)
@@ -106,7 +106,7 @@ class OcpProblem:
         *each plant's own* linearisation with the stage weights ``dt·Q``, ``dt·R``
         (the infinite-horizon cost-to-go), so the finite-horizon optimum stays a
         stabilising feedback up to its last step instead of letting the state drift.
-        The reported cost (:func:`rwip.ocp.cost.trajectory_cost`) is the thesis's in
+        The reported cost (:func:`rwip.criteria.trajectory_cost`) is the thesis's in
         both cases.
 
     Attributes
@@ -130,17 +130,17 @@ class OcpProblem:
         object.__setattr__(self, "R", tuple(float(v) for v in self.R))
         object.__setattr__(self, "n_steps", _validated_grid(float(self.horizon), float(self.dt)))
         if len(self.Q) != 6 or any(q < 0 for q in self.Q):
-            raise ConfigError(f"config error: ocp.Q: must be 6 weights >= 0 (got {list(self.Q)})")
+            raise ConfigError("ocp.Q", f"must be 6 weights >= 0 (got {list(self.Q)})")
         if len(self.R) != 2 or any(r <= 0 for r in self.R):
-            raise ConfigError(f"config error: ocp.R: must be 2 weights > 0 (got {list(self.R)})")
+            raise ConfigError("ocp.R", f"must be 2 weights > 0 (got {list(self.R)})")
         if not self.u_max > 0:
-            raise ConfigError(f"config error: ocp.u_max: must be > 0 (got {self.u_max!r})")
+            raise ConfigError("ocp.u_max", f"must be > 0 (got {self.u_max!r})")
         if not self.phidot_max > 0:
-            raise ConfigError(f"config error: ocp.phidot_max: must be > 0 (got {self.phidot_max!r})")
+            raise ConfigError("ocp.phidot_max", f"must be > 0 (got {self.phidot_max!r})")
         if self.terminal not in TERMINALS:
-            raise ConfigError(f"config error: ocp.terminal: must be one of {', '.join(TERMINALS)} (got {self.terminal!r})")
+            raise ConfigError("ocp.terminal", f"must be one of {', '.join(TERMINALS)} (got {self.terminal!r})")
         if not (isinstance(self.substeps, (int, np.integer)) and self.substeps >= 1):
-            raise ConfigError(f"config error: ocp.rk4_substeps: must be an integer >= 1 (got {self.substeps!r})")
+            raise ConfigError("ocp.rk4_substeps", f"must be an integer >= 1 (got {self.substeps!r})")
 
     @classmethod
     def from_config(cls, ocp: Any, **overrides: Any) -> "OcpProblem":
@@ -211,10 +211,10 @@ class OcpProblem:
         xl, xu = self.x_bounds()
         hi = np.tile(xu, (self.n_steps, 1))
         # Samples t_k >= T - window, k = 1..N: the last floor(window/dt) + 1 of them,
-        # the same samples rwip.evaluation.success counts.
+        # the same samples rwip.criteria counts.
         n_win = int(np.floor(box.window / self.dt + 1e-9)) + 1
         if not 1 <= n_win <= self.n_steps:
-            raise ConfigError(f"config error: {box.key}.window: {box.window} s does not fit the horizon "
+            raise ConfigError(f"{box.key}.window", f"{box.window} s does not fit the horizon "
                               f"({self.horizon} s) on dt = {self.dt} s")
         hi[-n_win:, 0:2] = np.minimum(hi[-n_win:, 0:2], box.tighten * box.theta_max)
         hi[-n_win:, 2:4] = np.minimum(hi[-n_win:, 2:4], box.tighten * box.thetadot_max)

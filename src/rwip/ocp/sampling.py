@@ -22,7 +22,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from rwip.config.schema import ConfigError
+from rwip.errors import ConfigError
 from rwip.plant import PlantParams
 
 
@@ -73,7 +73,7 @@ def sample_trajectory(sampling: Any, set_name: str, traj_id: int, nominal: Plant
     """
     if set_name not in sampling.sets:
         raise ConfigError(
-            f"config error: key: unknown set {set_name!r} (sampling.sets has {', '.join(sorted(sampling.sets))})"
+            "key", f"unknown set {set_name!r} (sampling.sets has {', '.join(sorted(sampling.sets))})"
         )
     spec = sampling.sets[set_name]
     rng = np.random.default_rng(set_seed(sampling.seed, set_name, traj_id))

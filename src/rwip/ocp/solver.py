@@ -41,8 +41,8 @@ import numpy as np
 
 from rwip import interrupts
 from rwip.casadi_build import cache_dir, compile_library
-from rwip.config.schema import ConfigError
-from rwip.ocp.cost import trajectory_cost
+from rwip.criteria import trajectory_cost
+from rwip.errors import ConfigError
 from rwip.ocp.guess import lqr_rollout_guess
 from rwip.ocp.problem import OcpProblem, WindowBox
 from rwip.plant import N_PARAMS, Plant, PlantParams
@@ -123,7 +123,7 @@ class OcpSolver:
 
     def __init__(self, problem: OcpProblem, guess: str = "lqr") -> None:
         if guess not in ("lqr", "zero"):
-            raise ConfigError(f"config error: ocp.guess: must be 'lqr' or 'zero' (got {guess!r})")
+            raise ConfigError("ocp.guess", f"must be 'lqr' or 'zero' (got {guess!r})")
         self.problem = problem
         self.guess_kind = guess
         self._plant = Plant()
@@ -168,7 +168,7 @@ class OcpSolver:
         pvec = _param_vector(params)
         n = self.problem.n_steps
         if box is not None and not self.takes_box:
-            raise ConfigError(f"config error: ocp.solver: {self.name} takes no window box; use ipopt_gn, ipopt_exact or sqp_hpipm")
+            raise ConfigError("ocp.solver", f"{self.name} takes no window box; use ipopt_gn, ipopt_exact or sqp_hpipm")
         t0 = time.perf_counter()
         if guess is None:
             gx, gu = self.initial_guess(x0, pvec)
@@ -614,7 +614,7 @@ class IpoptSolver(OcpSolver):
                  gn_max_iter: int = 100) -> None:
         super().__init__(problem, guess)
         if fallback not in ("exact", "none"):
-            raise ConfigError(f"config error: ocp.fallback: must be 'exact' or 'none' (got {fallback!r})")
+            raise ConfigError("ocp.fallback", f"must be 'exact' or 'none' (got {fallback!r})")
         self.hessian = hessian
         self._fallback_kind = fallback if hessian == "gauss-newton" else "none"
         self._fallback: OcpSolver | None = None
@@ -640,7 +640,7 @@ class IpoptSolver(OcpSolver):
             "bound_relax_factor": 0.0,
         }
         if hessian not in ("gauss-newton", "exact"):
-            raise ConfigError(f"config error: ocp.solver: unknown Hessian {hessian!r}")
+            raise ConfigError("ocp.solver", f"unknown Hessian {hessian!r}")
         if hessian == "gauss-newton":
             ipopt["hessian_constant"] = "yes"
         ipopt.update(options or {})
@@ -705,7 +705,7 @@ class SqpHpipmSolver(OcpSolver):
                  options: dict[str, Any] | None = None, sqp_max_iter: int = 50) -> None:
         super().__init__(problem, guess)
         if fallback not in ("exact", "none"):
-            raise ConfigError(f"config error: ocp.fallback: must be 'exact' or 'none' (got {fallback!r})")
+            raise ConfigError("ocp.fallback", f"must be 'exact' or 'none' (got {fallback!r})")
         self._fallback_kind = fallback
         self._fallback: OcpSolver | None = None
         self._fallback_args = dict(compile=compile, tol=tol, max_iter=max_iter, max_cpu_time=max_cpu_time, guess=guess)
@@ -835,7 +835,7 @@ def _settings(ocp: Any | None, overrides: dict[str, Any]) -> dict[str, Any]:
             base[k] = getattr(ocp, k, base[k])
     base.update(overrides)
     if base["solver"] not in SOLVERS:
-        raise ConfigError(f"config error: ocp.solver: unknown solver {base['solver']!r} (allowed: {', '.join(SOLVERS)})")
+        raise ConfigError("ocp.solver", f"unknown solver {base['solver']!r} (allowed: {', '.join(SOLVERS)})")
     return base
 
 
@@ -872,7 +872,7 @@ def build_solver(problem: OcpProblem, ocp: Any | None = None, **overrides: Any) 
         return SqpHpipmSolver(problem, compile=s["compile"], guess=s["guess"], fallback=s["fallback"], **common)
     if s["solver"] == "opti_naive":
         return OptiNaiveSolver(problem, guess="zero" if "guess" not in overrides else s["guess"], **common)
-    raise ConfigError(f"config error: ocp.solver: {s['solver']!r} is not implemented")  # pragma: no cover
+    raise ConfigError("ocp.solver", f"{s['solver']!r} is not implemented")  # pragma: no cover
 
 
 _CACHE: dict[tuple, OcpSolver] = {}

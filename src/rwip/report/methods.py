@@ -2,7 +2,7 @@
 
 Every number here comes from the validated configuration (or, in the errata, from the
 thesis values file): the success criterion (``evaluate.success``), the cost
-(:mod:`rwip.ocp.cost`'s definition with ``ocp.Q``, ``ocp.R``, ``ocp.dt``), the OCP and
+(:mod:`rwip.criteria`'s definition with ``ocp.Q``, ``ocp.R``, ``ocp.dt``), the OCP and
 sampling settings, the filter rules, the evaluation and the rig trials. The errata of
 docs/errata.md that explain differences from the thesis are prose templates
 (:data:`ERRATA`) whose values are filled in from the same sources.
@@ -14,7 +14,7 @@ import math
 import re
 from typing import Any
 
-import rwip.ocp.cost as cost_module
+import rwip.criteria as cost_module
 from rwip.config.schema import RwipConfig
 from rwip.report.published import Published
 from rwip.rig.config import rig_config
@@ -86,7 +86,7 @@ def _rst_to_md(text: str) -> str:
 
 
 def cost_definition(cfg: RwipConfig) -> str:
-    """The cost as :mod:`rwip.ocp.cost` defines it, with this run's weights."""
+    """The cost as :mod:`rwip.criteria` defines it, with this run's weights."""
     doc = _rst_to_md((cost_module.__doc__ or "").strip())
     paragraphs = [p.strip() for p in doc.split("\n\n") if p.strip()]
     formula = next((p for p in paragraphs if "J =" in p), "")
@@ -94,7 +94,7 @@ def cost_definition(cfg: RwipConfig) -> str:
     q = ", ".join(f"{v:g}" for v in cfg.ocp.Q)
     r = ", ".join(f"{v:g}" for v in cfg.ocp.R)
     title = " ".join(paragraphs[0].split()) if paragraphs else ""
-    return (f"**Cost** (`rwip.ocp.cost.trajectory_cost`): {title} {formula.strip()} with Q = diag({q}), "
+    return (f"**Cost** (`rwip.criteria.trajectory_cost`): {title} {formula.strip()} with Q = diag({q}), "
             f"R = diag({r}), dt = {cfg.ocp.dt:g} s. {prose} The same function scores the rig trials "
             "(Table 4.6), on the measured states and written currents.")
 

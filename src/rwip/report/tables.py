@@ -347,7 +347,7 @@ def table_4_6(inputs: Inputs, paths: Paths, pub: Published) -> Built:
                          "completed trial).")
     out.table = Table(
         "Table 4.6: rig trials, average cost per added mass", frame,
-        "Cost: rwip.ocp.cost.trajectory_cost of the measured states and written currents (see Methods). "
+        "Cost: rwip.criteria.trajectory_cost of the measured states and written currents (see Methods). "
         "The thesis does not define its cost's normalisation: compare the trends ('vs lightest'), not "
         "the levels.")
     return out

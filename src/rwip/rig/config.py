@@ -14,7 +14,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from rwip.config.schema import ConfigError, RwipConfig, SafetySection, location
+from rwip.config.schema import RwipConfig, SafetySection, location
+from rwip.errors import ConfigError
 
 
 class _Section(BaseModel):
@@ -188,30 +189,30 @@ def rig_config(cfg: RwipConfig) -> RigConfig:
             key = key.rstrip(":")
         given = err.get("input")
         shown = "" if err["type"] == "missing" or isinstance(given, dict) else f" (got {given!r})"
-        raise ConfigError(f"config error: {key.rstrip('.')}: {msg}{shown}") from None
+        raise ConfigError(key.rstrip('.'), f"{msg}{shown}") from None
     weight_g = rc.twin.weight_mass * 1000.0
     for m in rc.trials.masses_g:
         n = m / weight_g
         if m < 0 or abs(n - round(n)) > 1e-9:
             raise ConfigError(
-                f"config error: rig.trials.masses_g: {m} g is not a whole number of "
+                "rig.trials.masses_g", f"{m} g is not a whole number of "
                 f"{weight_g:g} g weights (rig.twin.weight_mass)")
     if abs(rc.rate_hz * cfg.ocp.dt - 1.0) > 1e-9:
         raise ConfigError(
-            f"config error: rig.rate_hz: {rc.rate_hz} Hz must equal 1/ocp.dt = {1 / cfg.ocp.dt:g} Hz "
+            "rig.rate_hz", f"{rc.rate_hz} Hz must equal 1/ocp.dt = {1 / cfg.ocp.dt:g} Hz "
             "(policies are trained, and costs computed, on the OCP grid)")
     if rc.safety.i_max > cfg.plant.i_max + 1e-12:
         raise ConfigError(
-            f"config error: rig.safety.i_max: {rc.safety.i_max} A exceeds the drives' plant.i_max = {cfg.plant.i_max} A")
+            "rig.safety.i_max", f"{rc.safety.i_max} A exceeds the drives' plant.i_max = {cfg.plant.i_max} A")
     if rc.sysid.pulse_current > rc.safety.i_max:
-        raise ConfigError(f"config error: rig.sysid.pulse_current: {rc.sysid.pulse_current} A exceeds rig.safety.i_max")
+        raise ConfigError("rig.sysid.pulse_current", f"{rc.sysid.pulse_current} A exceeds rig.safety.i_max")
     if rc.sysid.displacement >= rc.safety.angle_limit:
-        raise ConfigError("config error: rig.sysid.displacement: must be below rig.safety.angle_limit")
+        raise ConfigError("rig.sysid.displacement", "must be below rig.safety.angle_limit")
     if rc.trials.theta_max * math.sqrt(2) >= rc.safety.angle_limit:
-        raise ConfigError("config error: rig.trials.theta_max: initial positions would reach rig.safety.angle_limit")
+        raise ConfigError("rig.trials.theta_max", "initial positions would reach rig.safety.angle_limit")
     if rc.ao_max_current() < rc.safety.i_max:
         raise ConfigError(
-            f"config error: rig.sensors.ao_v_per_a: ±{rc.safety.i_max} A needs "
+            "rig.sensors.ao_v_per_a", f"±{rc.safety.i_max} A needs "
             f"{rc.safety.i_max * rc.sensors.ao_v_per_a + abs(rc.sensors.ao_offset_v):.3g} V, more than rig.sensors.ao_range")
     return rc
 

@@ -129,7 +129,7 @@ class DaqRig:
     def from_config(cls, rc: RigConfig, **kwargs) -> "DaqRig":
         """The adapter for a validated rig config (``rig=daq``)."""
         if rc.daq is None:
-            raise DaqUnavailable("config error: rig.daq: missing section (use rig=daq)")
+            raise DaqUnavailable("no rig.daq section (use rig=daq)")
         return cls(rc.daq, rc.sensors, rc.rate_hz, **kwargs)
 
     @property

@@ -30,7 +30,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from rwip import interrupts
-from rwip.data.trajectories import DataError
+from rwip.errors import DataError
 from rwip.plant.model import INPUT_NAMES, STATE_NAMES
 from rwip.policies.base import Policy
 from rwip.rig.base import ENCODER_NAMES, Measurement, StateEstimator
@@ -107,7 +107,7 @@ def run_episode(
     The rig must already be placed (:meth:`SafeRig.place`). Tick k: read, estimate
     ``x_k``, ``u_k = policy.act(x_k)``, write ``u_k``; after the last write one more read
     gives ``x_N``, so the log has ``N + 1`` states and ``N`` currents, as
-    :func:`rwip.ocp.cost.trajectory_cost` wants.
+    :func:`rwip.criteria.trajectory_cost` wants.
 
     Parameters
     ----------

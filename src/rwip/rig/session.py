@@ -13,7 +13,8 @@ from typing import Iterator
 
 import numpy as np
 
-from rwip.config.schema import ConfigError, RwipConfig
+from rwip.config.schema import RwipConfig
+from rwip.errors import ConfigError
 from rwip.rig.base import Rig, StateEstimator
 from rwip.rig.config import RigConfig
 from rwip.rig.safety import SafeRig, guarded
@@ -36,7 +37,7 @@ def make_rig(cfg: RwipConfig, rc: RigConfig, faults: Faults | None = None) -> Ri
     try:
         rig.open(zero_prompt=ZERO_PROMPT if rc.operator else None)
     except DaqUnavailable as exc:
-        raise ConfigError(f"config error: rig.kind: 'daq' cannot run here: {exc} (use rig=twin)") from None
+        raise ConfigError("rig.kind", f"'daq' cannot run here: {exc} (use rig=twin)") from None
     return rig
 
 

@@ -9,7 +9,7 @@ possible on the real rig.
 A trial succeeds by the evaluation's criterion (``evaluate.success``): it ran to its
 end, never blew up (``|x| ≤ blowup``), and over the final ``window`` s
 ``|θ| ≤ theta_max`` and ``|θ̇| ≤ thetadot_max`` — on the *measured* (estimated) state,
-the only one a real rig has. Its cost is :func:`rwip.ocp.cost.trajectory_cost` with
+the only one a real rig has. Its cost is :func:`rwip.criteria.trajectory_cost` with
 ``ocp.Q``, ``ocp.R``, ``ocp.dt`` on the measured states and the written currents.
 """
 
@@ -24,14 +24,15 @@ from typing import Any, Callable, Mapping
 import numpy as np
 import pandas as pd
 
-from rwip.config.schema import ConfigError, RwipConfig, SuccessCriterion
-from rwip.evaluation.success import is_success, window_length
-from rwip.ocp.cost import trajectory_cost
+from rwip import thesis
+from rwip.config.schema import RwipConfig, SuccessCriterion
+from rwip.criteria import is_success, window_length
+from rwip.criteria import trajectory_cost
+from rwip.errors import ConfigError
 from rwip.paths import Paths
 from rwip.plant.params import PlantParams
 from rwip.plant.plant import Plant
 from rwip.policies.base import Policy, ZeroPolicy, lqr_policy
-from rwip import thesis
 from rwip.rig.base import StateEstimator
 from rwip.rig.episode import FINAL_REASONS, EpisodeLog, read_episode, run_episode
 from rwip.rig.safety import SafeRig
@@ -54,7 +55,7 @@ def initial_positions(n: int, theta_max: float, seed: int) -> np.ndarray:
 
 
 def trial_success(states: np.ndarray, dt: float, crit: SuccessCriterion, completed: bool = True) -> bool:
-    """The evaluation's success criterion (:func:`rwip.evaluation.success.is_success`)
+    """The evaluation's success criterion (:func:`rwip.criteria.is_success`)
     on one trial, and a trial stopped early (safety stop, policy error) never succeeds.
 
     Parameters
@@ -103,7 +104,7 @@ def build_policy(name: str, cfg: RwipConfig, paths: Paths, nominal: PlantParams)
     folder = paths.model(name)
     if not folder.is_dir():
         raise ConfigError(
-            f"config error: rig.trials.policies: model '{name}' not found at {folder} "
+            "rig.trials.policies", f"model '{name}' not found at {folder} "
             f"(train it first, e.g. `dvc repro train@{name}`, or use the built-in 'lqr'/'free')")
     try:
         from rwip.policies import load_policy
@@ -233,7 +234,7 @@ def table_4_5(results: pd.DataFrame, policies: list[str], roles: Mapping[str, st
 def table_4_6(results: pd.DataFrame, policies: list[str], roles: Mapping[str, str]) -> pd.DataFrame:
     """Table 4.6: average cost of the completed trials per policy and mass, with the
     thesis's values: ``thesis_cost_printed`` as printed and ``thesis_cost`` times the
-    printed scale ("x1e-4"). Ours is :func:`rwip.ocp.cost.trajectory_cost`; the thesis
+    printed scale ("x1e-4"). Ours is :func:`rwip.criteria.trajectory_cost`; the thesis
     does not define its normalisation, so compare trends across masses, not levels."""
     published, scale = thesis.table_4_6()
     rows = []

@@ -11,10 +11,11 @@ from pathlib import Path
 from typing import Any, Callable
 
 from rwip import interrupts
-from rwip.config.schema import ConfigError, RwipConfig, validate
-from rwip.data.trajectories import DataError
-from rwip.paths import Paths, project_root
+from rwip.config.schema import RwipConfig, validate
+from rwip.errors import ConfigError
+from rwip.errors import DataError
 from rwip.interrupts import Interrupted
+from rwip.paths import Paths, project_root
 from rwip.tracking import Tracker
 
 log = logging.getLogger("rwip")

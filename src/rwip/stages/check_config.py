@@ -22,8 +22,9 @@ from typing import Any
 
 import yaml
 
-from rwip.config import ConfigError, validate
+from rwip.config import validate
 from rwip.config.load import compose_dict
+from rwip.errors import ConfigError
 from rwip.paths import Paths
 
 #: The stage's only output (in ``Paths.check_config``); its bytes never change (see above).
@@ -39,8 +40,8 @@ def run(cfg: Any) -> dict[str, Any]:
     ConfigError
         The first problem, naming its key.
     """
+    from rwip.criteria import window_length
     from rwip.evaluation.rollout import RolloutSettings
-    from rwip.evaluation.success import window_length
     from rwip.ocp import OcpProblem
     from rwip.ocp.generate import expert_box
     from rwip.rig.config import rig_config
@@ -64,13 +65,13 @@ def main(argv: list[str] | None = None) -> None:
         if args[:1] == ["--params"]:
             path = Path(args[1])
             if not path.exists():
-                raise ConfigError(f"config error: {path}: not found (write it with `python -m rwip.config > {path}`)")
+                raise ConfigError(str(path), f"not found (write it with `python -m rwip.config > {path}`)")
             try:
                 raw = yaml.safe_load(path.read_text())
             except yaml.YAMLError as exc:
-                raise ConfigError(f"config error: {path}: not valid YAML ({str(exc).splitlines()[0]})") from None
+                raise ConfigError(str(path), f"not valid YAML ({str(exc).splitlines()[0]})") from None
             if not isinstance(raw, dict):
-                raise ConfigError(f"config error: {path}: not a mapping of configuration sections")
+                raise ConfigError(str(path), "not a mapping of configuration sections")
         else:
             raw = compose_dict(args)
         run(validate(raw))

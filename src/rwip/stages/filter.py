@@ -18,7 +18,8 @@ import numpy as np
 from rwip.data.filtering import apply_rules, settled
 from rwip.data.shards import ShardStore
 from rwip.data.split import split_ids, write_clean
-from rwip.data.trajectories import DataError, read_parquet, to_arrays
+from rwip.data.trajectories import read_parquet, to_arrays
+from rwip.errors import DataError
 from rwip.stages._app import StageContext, launch
 from rwip.stages.generate import generate_spec, set_name
 

@@ -18,13 +18,14 @@ import os
 import time
 from typing import Any
 
-from rwip.config import ConfigError, load_plant_params
+from rwip.config import load_plant_params
 from rwip.data.shards import ShardStore
+from rwip.errors import ConfigError
 from rwip.ocp import OcpProblem, build_solver
 from rwip.ocp.generate import GenerateSpec, expert_box, generate_set, solver_settings
 from rwip.parallel import dask_client
-from rwip.staging import adopt, discard, publish
 from rwip.stages._app import StageContext, launch
+from rwip.staging import adopt, discard, publish
 
 log = logging.getLogger("rwip.generate")
 
@@ -37,7 +38,7 @@ def set_name(ctx: StageContext) -> str:
     key = ctx.key
     sets = ctx.cfg.sampling.sets
     if key is None or key not in sets:
-        raise ConfigError(f"config error: key: must name a set of sampling.sets ({', '.join(sorted(sets))}), got {key!r}")
+        raise ConfigError("key", f"must name a set of sampling.sets ({', '.join(sorted(sets))}), got {key!r}")
     return key
 
 

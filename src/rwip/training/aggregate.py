@@ -53,7 +53,8 @@ import pandas as pd
 import torch
 
 from rwip.data.shards import ShardStore, shard_ranges
-from rwip.data.trajectories import PARAM_COLUMNS, X0_COLUMNS, DataError, params_from_meta
+from rwip.data.trajectories import PARAM_COLUMNS, X0_COLUMNS, params_from_meta
+from rwip.errors import DataError
 from rwip.evaluation.rollout import RolloutSettings, rollout
 from rwip.ocp.generate import expert_box, solve_expert, solver_settings
 from rwip.ocp.problem import OcpProblem, WindowBox
@@ -336,7 +337,7 @@ def run_round(spec: RoundSpec, agg: Any, sampling: Any, nominal: PlantParams, ho
         ``shards_resumed``, ``settled`` (fraction of rollouts that met the success
         criterion: the network's own score on this round's plants).
     """
-    from rwip.evaluation.success import is_success
+    from rwip.criteria import is_success
 
     store = round_store(folder, spec.round_k)
     ranges = shard_ranges(agg.rollouts, agg.shard_size)

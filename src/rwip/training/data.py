@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from rwip.data.split import TRAIN_META, TRAIN_STEPS  # the filter stage's file names
-from rwip.data.trajectories import PARAM_COLUMNS, STEP_COLUMNS, DataError, params_from_meta, read_parquet, to_arrays
+from rwip.data.trajectories import PARAM_COLUMNS, STEP_COLUMNS, params_from_meta, read_parquet, to_arrays
+from rwip.errors import DataError
 from rwip.plant.model import INPUT_NAMES, STATE_NAMES
 
 log = logging.getLogger(__name__)

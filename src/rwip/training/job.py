@@ -28,15 +28,16 @@ import numpy as np
 import torch
 import yaml
 
-from rwip.config.schema import ConfigError, RwipConfig
+from rwip.config.schema import RwipConfig
 from rwip.data.windows import SequenceSet, WindowSet, split_by_trajectory
+from rwip.errors import ConfigError
 from rwip.evaluation.rollout import RolloutSettings
+from rwip.parallel import dask_client
 from rwip.paths import Paths
 from rwip.policies.exported import save_policy
 from rwip.policies.networks import PolicyNet, network_from_config
-from rwip.tracking import Tracker, params_hash
-from rwip.parallel import dask_client
 from rwip.staging import adopt, publish
+from rwip.tracking import Tracker, params_hash
 from rwip.training.aggregate import aggregate_and_finetune, write_summary
 from rwip.training.data import load_job_data
 from rwip.training.loop import FitResult, FitSettings, fit, resolve_device
@@ -53,7 +54,7 @@ SETS = ("nominal", "perturbed")
 def job_of(cfg: RwipConfig, name: str | None):
     """The ``train.jobs`` entry ``name`` (the stage's ``key``); ConfigError if unknown."""
     if name not in cfg.train.jobs:
-        raise ConfigError(f"config error: key: must be one of the train.jobs {sorted(cfg.train.jobs)} (got {name!r})")
+        raise ConfigError("key", f"must be one of the train.jobs {sorted(cfg.train.jobs)} (got {name!r})")
     return cfg.train.jobs[name]
 
 
@@ -121,7 +122,7 @@ def train_job(
         n_steps = data.u.shape[1]
         keep = n_steps - int(round(tc.drop_final / cfg.ocp.dt))
         if keep < 1:
-            raise ConfigError(f"config error: train.drop_final: {tc.drop_final} s leaves nothing of the "
+            raise ConfigError("train.drop_final", f"{tc.drop_final} s leaves nothing of the "
                               f"{n_steps * cfg.ocp.dt:g} s trajectories")
         train_set, val_set = train_set.head_steps(keep), val_set.head_steps(keep)
     net = build_network(cfg, job.arch)

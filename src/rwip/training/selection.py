@@ -10,7 +10,7 @@
     RK4, saturation, wheel-speed limit, ``evaluate.success``), from the initial states of
     the *validation* trajectories, each on the plant it was solved on. The epoch with the
     highest success rate wins; ties go to the smaller mean *settling margin*
-    (:func:`rwip.evaluation.success.settling_margin`: a run's largest final-window
+    (:func:`rwip.criteria.settling_margin`: a run's largest final-window
     |θ| / θ_max, |θ̇| / θ̇_max, at most 1 when it settles; capped at
     :data:`MARGIN_CAP` so that one diverged run does not outweigh the rest), then to the
     lower validation MSE. The margin separates epochs that settle every check run
@@ -39,9 +39,9 @@ from typing import Any
 
 import numpy as np
 
+from rwip.criteria import settling_margin
+from rwip.criteria import trajectory_cost
 from rwip.evaluation.rollout import RolloutSettings, rollout, score
-from rwip.evaluation.success import settling_margin
-from rwip.ocp.cost import trajectory_cost
 from rwip.plant.plant import Plant
 from rwip.policies.neural import torch_policy
 

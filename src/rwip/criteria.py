@@ -1,19 +1,32 @@
-"""The success criterion of a trajectory: settled in a final window, never blown up.
+"""What a trajectory is judged by: the success criterion and the cost, defined once.
 
-One definition serves the evaluation (``evaluate.success``, with ``blowup``) and the
-filter stage (``filter.final``, same fields without ``blowup``), so a clean OCP
-trajectory and a successful closed-loop run mean the same thing.
+Every floor that scores a trajectory imports this module: the filter (``filter.final``),
+the training's closed-loop selection, the evaluation and the robustness benchmark
+(``evaluate.success``), the rig trials and the report. It depends on nothing in rwip
+but :mod:`rwip.errors`.
 
-Definition (all bounds inclusive)::
+**Success.** All bounds inclusive::
 
     window samples  W = { k : t_k >= T - window }    (the last floor(window/dt) + 1 samples)
     settled         |θ1|, |θ2| <= theta_max  and  |θ̇1|, |θ̇2| <= thetadot_max  on every k in W
     blown up        any state NaN/inf anywhere, or |θ1|, |θ2|, |θ̇1|, |θ̇2| > blowup anywhere
     success         settled and not blown up
 
-The blow-up bound applies to the pendulum's angles and rates only: the wheel speeds
-start anywhere in ±300 rad/s by design (thesis §4.2.1), so a bound of 100 on them
-would fail runs that never misbehaved; they are held at their limit by the drive.
+The evaluation's criterion (``evaluate.success``) has ``blowup``; the filter's
+(``filter.final``) is the same window, so a clean OCP trajectory and a successful
+closed-loop run mean the same thing. The blow-up bound applies to the pendulum's angles
+and rates only: the wheel speeds start anywhere in ±300 rad/s by design (thesis §4.2.1),
+so a bound of 100 on them would fail runs that never misbehaved; they are held at their
+limit by the drive.
+
+**Cost** (eq 4.3 sampled on the OCP grid)::
+
+    J = dt · ( Σ_{k=0}^{N-1} (x_k' Q x_k + u_k' R u_k) + x_N' Q x_N )
+
+The integral of eq 4.3 by the rectangle rule on the control grid, plus the final state
+so that the last interval's state is not free. The OCP minimises exactly this and every
+policy is scored with it, so a policy's relative cost ``J_policy / J_OCP`` is exactly 1
+when it reproduces the optimum.
 """
 
 from __future__ import annotations
@@ -22,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from rwip.config.schema import ConfigError
+from rwip.errors import ConfigError
 
 #: Columns of x holding the pendulum's angles and angular rates.
 _ANGLES = slice(0, 2)
@@ -49,12 +62,12 @@ def window_length(n_samples: int, dt: float, window: float, key: str = "window")
         ``floor(window / dt) + 1`` (the sample at ``T - window`` is inside).
     """
     if not window > 0:
-        raise ConfigError(f"config error: {key}: must be > 0 s (got {window!r})")
+        raise ConfigError(key, f"must be > 0 s (got {window!r})")
     # The small tolerance keeps 0.5 / 0.01 = 49.999... from losing a sample.
     n = int(np.floor(window / dt + 1e-9)) + 1
     if n > n_samples:
         raise ConfigError(
-            f"config error: {key}: {window} s is longer than the trajectories ({(n_samples - 1) * dt:g} s)"
+            key, f"{window} s is longer than the trajectories ({(n_samples - 1) * dt:g} s)"
         )
     return n
 
@@ -182,3 +195,30 @@ def is_success(x: np.ndarray, dt: float, criterion: Any, key: str = "evaluate.su
 
 
 __all__ = ["window_length", "window_peaks", "window_ok", "settling_margin", "blown_up", "is_success"]
+
+
+# ---------------------------------------------------------------------- cost
+def trajectory_cost(x: np.ndarray, u: np.ndarray, q_diag, r_diag, dt: float) -> np.ndarray:
+    """Cost of trajectories.
+
+    Parameters
+    ----------
+    x : ndarray, (B, N + 1, 6) or (N + 1, 6)
+        States, rad and rad/s.
+    u : ndarray, (B, N, 2) or (N, 2)
+        Currents, A.
+    q_diag, r_diag : array_like, (6,) and (2,)
+        Diagonals of Q and R.
+    dt : float
+        Grid step, s.
+
+    Returns
+    -------
+    ndarray, (B,) or scalar
+    """
+    x = np.asarray(x, float)
+    u = np.asarray(u, float)
+    q = np.asarray(q_diag, float)
+    r = np.asarray(r_diag, float)
+    stage = (x[..., :-1, :] ** 2 @ q) + (u**2 @ r)
+    return dt * (stage.sum(axis=-1) + x[..., -1, :] ** 2 @ q)
