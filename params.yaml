@@ -104,6 +104,7 @@ model:
     - 128
     dropout: 0.0
     window: 10
+    with_currents: false
     mode: stateful
     chunk: 100
   lstm:
@@ -251,7 +252,7 @@ robustness:
     - lqr_true
 rig:
   kind: twin
-  rate_hz: 100.0
+  period: 0.01
   safety:
     angle_limit: 0.8
     max_late_ticks: 5
@@ -310,6 +311,7 @@ rig:
     duration: 4.0
     theta_max: 0.3
     seed: 5
+  daq: null
   operator: false
 tracking:
   enabled: true

@@ -8,6 +8,7 @@ rnn:
   head: [128, 128]
   dropout: 0.0
   window: 10             # mode=window only
+  with_currents: false   # also feed the past currents
   mode: stateful         # stateful: (h) carried between control steps | window: re-run the window each step
   chunk: 100             # stateful training: truncated BPTT over 100-step chunks, state carried (0: whole trajectories)
 lstm:

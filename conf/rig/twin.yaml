@@ -2,13 +2,13 @@
 # pipeline runs without hardware. rig=daq (conf/rig/daq.yaml) runs the same stages on
 # the NI-DAQ rig. Validated by rwip.rig.config (docs/rig.md explains every key).
 kind: twin
-rate_hz: 100.0              # control rate; must equal 1/ocp.dt
+period: ${ocp.dt}           # s, control period: the OCP grid the policies were trained on
 safety:
   angle_limit: 0.8          # rad, |theta1| or |theta2| beyond -> zero current and stop
   max_late_ticks: 5         # late sample clocks per run before the watchdog stops it
   watchdog_periods: 3       # no write for 3 periods (30 ms): an independent watchdog zeroes the
                             # drives, even while the control loop is blocked (rwip.rig.watchdog)
-  i_max: 3.0                # A, clamp at the output
+  i_max: ${plant.i_max}     # A, clamp at the output (at most the drives' plant.i_max)
 sensors:                    # calibration: the twin synthesises, the DAQ decodes with it
   encoder_ppr: 2048         # AMT102 DIP setting; X4 decoding -> 8192 counts/rev
   gyro_v_per_rad_s: 0.0630  # VEX yaw-rate gyro, 1.1 mV per deg/s
@@ -52,4 +52,5 @@ trials:
   duration: 4.0             # s
   theta_max: 0.3            # rad, initial positions uniform in [-theta_max, theta_max]^2
   seed: 5
+daq: null                   # rig=daq: conf/rig/daq.yaml's channel map
 operator: false             # true on the real rig: prompt the operator before every record and trial

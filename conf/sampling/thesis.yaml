@@ -2,7 +2,7 @@
 seed: 20240601
 theta_max: 0.7853981633974483   # rad (pi/4)
 thetadot_max: 5.0               # rad/s
-phidot_max: 300.0               # rad/s
+phidot_max: ${plant.wheel_speed_max}   # rad/s, initial wheel speeds up to the limit
 perturbation:
   mass_frac: [0.0, 0.3]         # added mass, fraction of m_p, at the mass holder
   spring_scale: [0.8, 1.0]

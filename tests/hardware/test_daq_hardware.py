@@ -12,7 +12,6 @@ import pytest
 
 from rwip.config import compose
 from rwip.rig.base import StateEstimator
-from rwip.rig.config import rig_config
 from rwip.rig.safety import SafeRig, guarded
 
 pytestmark = pytest.mark.hardware
@@ -20,7 +19,7 @@ pytestmark = pytest.mark.hardware
 
 @pytest.fixture(scope="module")
 def rc():
-    return rig_config(compose(["plant.source=config", "rig=daq"]))
+    return compose(["plant.source=config", "rig=daq"]).rig
 
 
 @pytest.fixture()

@@ -6,6 +6,7 @@ import re
 
 import pytest
 import yaml
+from omegaconf import OmegaConf
 
 from rwip.config import compose
 from rwip.config.load import compose_dict
@@ -20,10 +21,55 @@ def group_options() -> list[str]:
     return out
 
 
+def _leaves(d: dict, prefix: tuple = ()):
+    for k, v in d.items():
+        if isinstance(v, dict):
+            yield from _leaves(v, prefix + (k,))
+        else:
+            yield prefix + (k,), v
+
+
 @pytest.mark.parametrize("override", group_options())
-def test_every_config_group_option_composes_and_validates(override):
-    cfg = compose([override])
-    assert cfg.ocp.n_steps * cfg.ocp.dt == pytest.approx(cfg.ocp.horizon)
+def test_every_config_group_option_composes_validates_and_takes_effect(override):
+    group, option = override.split("=")
+    compose([override])  # validates
+    composed = compose_dict([override])
+    path = conf_dir() / group / f"{option}.yaml"
+    text = path.read_text()
+    own = OmegaConf.to_container(OmegaConf.load(path)) or {}  # YAML as Hydra reads it (5.0e4 is a float)
+    own.pop("defaults", None)
+    # An option's own values must arrive where its package directive puts them.
+    root = composed if text.startswith("# @package _global_") else composed[group]
+    checked = 0
+    for path, value in _leaves(own):
+        if isinstance(value, str) and "${" in value:
+            continue
+        node = root
+        for k in path:
+            node = node[k]
+        assert node == value, f"{override}: {'.'.join(path)} is {node!r}, the option says {value!r}"
+        checked += 1
+    assert checked > 0
+
+
+def test_shared_values_follow_the_key_they_interpolate():
+    cfg = compose(["plant.i_max=2.5", "plant.wheel_speed_max=250", "evaluate.success.theta_max=0.05"])
+    assert cfg.ocp.u_max == cfg.rig.safety.i_max == 2.5
+    assert cfg.ocp.phidot_max == cfg.sampling.phidot_max == 250
+    assert cfg.filter.final.theta_max == 0.05
+    assert compose(["ocp.dt=0.02"]).rig.period == 0.02
+    # Each stays its own key: one side alone may be overridden within the limits.
+    assert compose(["filter.final.window=0.3"]).evaluate.success.window == 0.5
+
+
+@pytest.mark.parametrize("override, key", [
+    ("rig.period=0.02", "rig.period"),            # the rig must run on the OCP grid
+    ("rig.safety.i_max=3.5", "rig.safety.i_max"),  # above the drives' limit
+    ("ocp.u_max=3.5", "ocp.u_max"),
+])
+def test_a_derived_value_overridden_against_its_source_is_refused(override, key):
+    with pytest.raises(ConfigError, match=rf"^config error: {re.escape(key)}:"):
+        compose([override])
 
 
 def test_committed_params_yaml_is_the_composition_of_conf():
@@ -46,7 +92,7 @@ def test_quick_scale_changes_counts_only():
         ("sampling.perturbation.spring_scale=[1.0,0.8]", "sampling.perturbation.spring_scale"),
         ("+ocp.horizn=4.0", "ocp.horizn"),
         ("train.lr=-0.1", "train.lr"),
-        ("rig.rate_hz=0", "rig.rate_hz"),
+        ("rig.period=0", "rig.period"),
     ],
 )
 def test_bad_values_stop_with_one_line_naming_the_key(override, key):

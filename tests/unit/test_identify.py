@@ -13,7 +13,6 @@ from rwip.rig.episode import EpisodeLog, read_episode
 from rwip.rig.identification import (
     FREE_RECORDS, SPIN_RECORDS, fit_spindown, identify, record_all, table_4_1,
 )
-from rwip.rig.config import rig_config
 from rwip.rig.session import rig_session
 
 TRUTH_B = {  # a second, quite different rig, with coarser encoders and noisier gyros
@@ -26,7 +25,7 @@ TRUTH_B = {  # a second, quite different rig, with coarser encoders and noisier 
 
 def record(overrides, folder):
     cfg = compose(["plant.source=config", *overrides])
-    rc = rig_config(cfg)
+    rc = cfg.rig
     with rig_session(cfg, rc) as (rig, est):
         recs = record_all(rig, est, rc.sysid, folder, {"fingerprint": "test"})
         truth = rig.rig.truth

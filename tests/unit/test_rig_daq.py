@@ -29,7 +29,7 @@ import pytest
 
 import rwip.rig.daq as daq_module
 from rwip.config import compose
-from rwip.rig.config import DaqSection, rig_config
+from rwip.config.rig import DaqSection
 from rwip.rig.daq import DaqRig, DaqUnavailable, driver_status
 from rwip.rig.safety import SafeRig, guarded
 
@@ -130,7 +130,7 @@ def quiet_feed(task, k):
 
 @pytest.fixture(scope="module")
 def rc():
-    return rig_config(compose(["plant.source=config", "rig=daq"]))
+    return compose(["plant.source=config", "rig=daq"]).rig
 
 
 def open_rig(rc, feed=quiet_feed, **kw):

@@ -10,7 +10,6 @@ from rwip.config import compose
 from rwip.policies import LinearPolicy, Policy, ZeroPolicy, lqr_policy
 from rwip.plant import Plant
 from rwip.rig.base import StateEstimator
-from rwip.rig.config import rig_config
 from rwip.rig.episode import read_episode, run_episode
 from rwip.rig.safety import SafeRig, guarded
 from rwip.rig.twin import DigitalTwin, Faults
@@ -19,7 +18,7 @@ from rwip.rig.twin import DigitalTwin, Faults
 @pytest.fixture(scope="module")
 def setup():
     cfg = compose(["plant.source=config"])
-    rc = rig_config(cfg)
+    rc = cfg.rig
     policy = lqr_policy(Plant(cfg.plant.params.to_params()), cfg.ocp.Q, cfg.ocp.R, cfg.ocp.dt)
     return cfg, rc, policy
 

@@ -15,7 +15,6 @@ from rwip.errors import ConfigError
 from rwip.paths import Paths
 from rwip.plant import Plant
 from rwip.policies import lqr_policy
-from rwip.rig.config import rig_config
 from rwip.rig.episode import read_episode, run_episode
 from rwip.rig.session import rig_session
 from rwip.rig.trials import build_policy, initial_positions, run_trials, trial_success
@@ -27,7 +26,7 @@ from rwip.stages._app import execute
 @pytest.fixture(scope="module")
 def setup():
     cfg = compose(["plant.source=config"])
-    rc = rig_config(cfg)
+    rc = cfg.rig
     nominal = lqr_policy(Plant(cfg.plant.params.to_params()), cfg.ocp.Q, cfg.ocp.R, cfg.ocp.dt)
     return cfg, rc, nominal
 
@@ -123,7 +122,7 @@ def test_stages_end_to_end_on_the_twin(tmp_path):
     doc = yaml.safe_load(paths.identified_plant().read_text())
     cfg = compose(["scale=quick"])
     plant = load_plant_params(cfg, paths)
-    truth = rig_config(cfg).twin.truth
+    truth = cfg.rig.twin.truth
     assert plant.k1 == doc["params"]["k1"] == pytest.approx(truth.k1, rel=0.02)
     assert plant.b_w2 == pytest.approx(truth.b_w2, rel=0.05)
     assert doc["nuisance"]["theta2_0"] == pytest.approx(truth.theta2_0, abs=1e-3)

@@ -11,14 +11,13 @@ from rwip.config import compose
 from rwip.errors import ConfigError
 from rwip.plant import Plant
 from rwip.rig.base import StateEstimator, body_rates, encoder_resolution
-from rwip.rig.config import rig_config
 from rwip.rig.twin import DigitalTwin, equilibrium
 
 
 @pytest.fixture(scope="module")
 def setup():
     cfg = compose(["plant.source=config"])
-    return cfg, rig_config(cfg)
+    return cfg, cfg.rig
 
 
 def quiet(rc, **twin):
@@ -29,7 +28,7 @@ def quiet(rc, **twin):
 
 def test_both_rig_configs_validate_and_daq_inherits_twin(setup):
     cfg, rc = setup
-    daq = rig_config(compose(["plant.source=config", "rig=daq"]))
+    daq = compose(["plant.source=config", "rig=daq"]).rig
     assert daq.kind == "daq" and rc.kind == "twin"
     assert daq.sensors == rc.sensors and daq.sysid == rc.sysid and daq.operator and not rc.operator
     assert set(daq.daq.encoders) == {"theta1", "theta2", "phi1", "phi2"}
@@ -38,13 +37,14 @@ def test_both_rig_configs_validate_and_daq_inherits_twin(setup):
 @pytest.mark.parametrize("override, key", [
     ("rig.trials.masses_g=[0,75]", "rig.trials.masses_g"),
     ("rig.sensors.encoder_ppr=10", "rig.sensors.encoder_ppr"),
-    ("rig.rate_hz=200", "rig.rate_hz"),
+    ("rig.period=0.02", "rig.period"),
+    ("rig.safety.i_max=3.5", "rig.safety.i_max"),
     ("rig.sysid.pulse_current=5", "rig.sysid.pulse_current"),
     ("+rig.twin.gyro_nosie=0.1", "rig.twin.gyro_nosie"),
 ])
 def test_bad_rig_config_names_the_key(override, key):
     with pytest.raises(ConfigError, match=f"^config error: {key}:"):
-        rig_config(compose(["plant.source=config", override]))
+        compose(["plant.source=config", override])
 
 
 def test_truth_is_cad_with_overrides(setup):

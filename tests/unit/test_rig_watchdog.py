@@ -12,7 +12,6 @@ import pytest
 from rwip.config import compose
 from rwip.policies import Policy
 from rwip.rig.base import StateEstimator
-from rwip.rig.config import rig_config
 from rwip.rig.episode import run_episode
 from rwip.rig.safety import SafeRig, guarded
 from rwip.rig.twin import DigitalTwin, SlowController
@@ -73,7 +72,7 @@ def test_trips_only_after_the_deadline_only_when_armed_and_zeroes_once():
 @pytest.fixture(scope="module")
 def twin_setup():
     cfg = compose(["plant.source=config"])
-    return cfg, rig_config(cfg)
+    return cfg, cfg.rig
 
 
 @pytest.mark.parametrize("periods", [3, 100])
@@ -108,7 +107,7 @@ def test_a_slow_controller_on_the_twin_gets_zero_current_within_the_deadline(twi
 
 # ------------------------------------------------------------------ on the NI adapter
 def test_a_blocked_policy_on_the_daq_gets_zero_volts_from_the_watchdog_thread():
-    rc = rig_config(compose(["plant.source=config", "rig=daq"]))
+    rc = compose(["plant.source=config", "rig=daq"]).rig
     rig, log = open_rig(rc)
     writes: list[tuple[float, list[float]]] = []
     ao_write = rig.ao.write

@@ -9,29 +9,16 @@ from __future__ import annotations
 import math
 from typing import Any, Literal, Mapping
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
+from rwip.config.base import Section, interval, location, multiple
+from rwip.config.rig import RigConfig
 from rwip.errors import ConfigError
 from rwip.plant.params import PlantParams
 
 
-class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-def _multiple(value: float, step: float) -> bool:
-    n = round(value / step)
-    return n >= 1 and abs(n * step - value) <= 1e-9 * max(1.0, value)
-
-
-def _interval(v: list[float]) -> list[float]:
-    if len(v) != 2 or v[0] > v[1]:
-        raise ValueError(f"must be [low, high] with low <= high, got {v}")
-    return v
-
-
 # --------------------------------------------------------------------- plant
-class PlantParamsSection(_Section):
+class PlantParamsSection(Section):
     m_p: float = Field(gt=0, description="kg")
     l_p: float = Field(gt=0, description="m")
     I_p: list[list[float]] | list[float]
@@ -63,8 +50,8 @@ class PlantParamsSection(_Section):
         return PlantParams.from_mapping(self.model_dump())
 
 
-class PlantSection(_Section):
-    source: Literal["identified", "config"] = "identified"
+class PlantSection(Section):
+    source: Literal["identified", "config"]
     params: PlantParamsSection
     mass_holder_height: float = Field(gt=0, description="m")
     i_max: float = Field(gt=0, description="A")
@@ -72,7 +59,7 @@ class PlantSection(_Section):
 
 
 # ----------------------------------------------------------------------- ocp
-class OcpSection(_Section):
+class OcpSection(Section):
     horizon: float = Field(gt=0)
     dt: float = Field(gt=0)
     rk4_substeps: int = Field(ge=1, le=10)
@@ -84,9 +71,9 @@ class OcpSection(_Section):
     tol: float = Field(gt=0, lt=1)
     max_iter: int = Field(ge=1)
     max_cpu_time: float = Field(gt=0)
-    compile: bool = True
-    guess: Literal["lqr", "zero"] = "lqr"
-    fallback: Literal["exact", "none"] = "exact"  # ipopt_gn: retry failed solves with the exact Hessian
+    compile: bool
+    guess: Literal["lqr", "zero"]
+    fallback: Literal["exact", "none"]  # ipopt_gn: retry failed solves with the exact Hessian
     terminal: Literal["none", "lqr"] = Field(description="none: the thesis's cost; lqr: the final state weighted "
                                                          "by the plant's own Riccati cost-to-go")
     window_box: bool = Field(description="data generation and aggregation labels solve with filter.final's window "
@@ -95,7 +82,7 @@ class OcpSection(_Section):
 
     @model_validator(mode="after")
     def _grid(self) -> "OcpSection":
-        if not _multiple(self.horizon, self.dt):
+        if not multiple(self.horizon, self.dt):
             raise ValueError(f"ocp.horizon ({self.horizon}) must be a multiple of ocp.dt ({self.dt})")
         if any(q < 0 for q in self.Q) or any(r <= 0 for r in self.R):
             raise ValueError("ocp.Q must be >= 0 and ocp.R > 0 elementwise")
@@ -121,12 +108,12 @@ def _bounded(section: str, key: str, values: list[float]) -> None:
         raise ValueError(f"{section}.{key}: values must lie in [{lo}, {hi}] (got {bad})")
 
 
-class PerturbationSection(_Section):
+class PerturbationSection(Section):
     mass_frac: list[float]
     spring_scale: list[float]
     friction_scale: list[float]
 
-    _check = field_validator("mass_frac", "spring_scale", "friction_scale")(classmethod(lambda cls, v: _interval(v)))
+    _check = field_validator("mass_frac", "spring_scale", "friction_scale")(classmethod(lambda cls, v: interval(v)))
 
     @model_validator(mode="after")
     def _ranges(self) -> "PerturbationSection":
@@ -135,12 +122,12 @@ class PerturbationSection(_Section):
         return self
 
 
-class SampleSet(_Section):
+class SampleSet(Section):
     n: int = Field(ge=1)
     perturbed: bool
 
 
-class SamplingSection(_Section):
+class SamplingSection(Section):
     seed: int = Field(ge=0)
     theta_max: float = Field(gt=0, le=math.pi / 2)
     thetadot_max: float = Field(ge=0, le=20.0, description="rad/s")
@@ -151,48 +138,57 @@ class SamplingSection(_Section):
 
 
 # -------------------------------------------------------------------- filter
-class WindowCriterion(_Section):
+class WindowCriterion(Section):
+    """Settled in the final window (:mod:`rwip.criteria`)."""
+
     window: float = Field(gt=0, description="s")
     theta_max: float = Field(gt=0, description="rad")
     thetadot_max: float = Field(gt=0, description="rad/s")
 
 
-class FilterSection(_Section):
-    require_converged: bool = True
+class SuccessCriterion(WindowCriterion):
+    """Settled in the final window and never blown up (:mod:`rwip.criteria`)."""
+
+    blowup: float = Field(gt=0, description="rad and rad/s, |theta|, |theta_dot| above which a run blew up")
+
+
+class FilterSection(Section):
+    require_converged: bool
     max_constraint_violation: float = Field(ge=0)
-    final: WindowCriterion
-    cost_outlier_mad: float | None = Field(default=None, gt=0)
+    final: WindowCriterion = Field(description="conf: evaluate.success's window and bounds, so a kept optimum "
+                                               "settles as a successful closed loop does")
+    cost_outlier_mad: float | None = Field(gt=0)
     test_size: int = Field(ge=1)
     seed: int = Field(ge=0)
 
 
 # --------------------------------------------------------------------- model
-class FnnArch(_Section):
+class FnnArch(Section):
     hidden: list[int] = Field(min_length=1)
-    activation: Literal["relu", "tanh", "elu"] = "relu"
+    activation: Literal["relu", "tanh", "elu"]
 
 
-class RecurrentArch(_Section):
+class RecurrentArch(Section):
     hidden: int = Field(ge=1)
     layers: int = Field(ge=1)
     head: list[int]
     dropout: float = Field(ge=0, lt=1)
     window: int = Field(ge=1, description="steps per input window (mode=window only)")
-    with_currents: bool = False
+    with_currents: bool
     mode: Literal["stateful", "window"] = Field(
         "stateful", description="stateful: carry (h, c) across control steps; window: re-run W steps each step")
     chunk: int = Field(100, ge=0, description="mode=stateful training: truncated-BPTT chunk in steps, state "
                        "carried across a trajectory's chunks; 0 = whole trajectories")
 
 
-class ModelSection(_Section):
+class ModelSection(Section):
     fnn: FnnArch
     rnn: RecurrentArch
     lstm: RecurrentArch
 
 
 # --------------------------------------------------------------------- train
-class TrainJob(_Section):
+class TrainJob(Section):
     arch: Literal["fnn", "rnn", "lstm"]
     nominal: int = Field(ge=0, description="first n trajectories of data/clean/nominal/train.parquet")
     perturbed: int = Field(ge=0, description="first n trajectories of data/clean/perturbed/train.parquet")
@@ -205,7 +201,7 @@ class TrainJob(_Section):
         return self
 
 
-class SelectSection(_Section):
+class SelectSection(Section):
     """Which epoch's weights become the model (see :mod:`rwip.training.selection`)."""
 
     by: Literal["val_loss", "closed_loop"] = Field(
@@ -216,7 +212,7 @@ class SelectSection(_Section):
     patience: int = Field(ge=0, description="stop after this many epochs without a better checkpoint; 0: never")
 
 
-class AggregatePlants(_Section):
+class AggregatePlants(Section):
     """Domain randomisation: the plants (and sensing) of the aggregation rollouts."""
 
     mass_frac: list[float]
@@ -227,7 +223,7 @@ class AggregatePlants(_Section):
     delay_steps: int = Field(ge=0, le=1, description="0, or 1: the current applied one control period late")
 
     _check = field_validator("mass_frac", "spring_scale", "friction_scale", "rest_offset")(
-        classmethod(lambda cls, v: _interval(v)))
+        classmethod(lambda cls, v: interval(v)))
 
     @model_validator(mode="after")
     def _ranges(self) -> "AggregatePlants":
@@ -236,7 +232,7 @@ class AggregatePlants(_Section):
         return self
 
 
-class AggregateSection(_Section):
+class AggregateSection(Section):
     """Closed-loop data aggregation (see :mod:`rwip.training.aggregate`)."""
 
     rounds: int = Field(ge=0, le=20, description="roll out, label, fine-tune; 0: off")
@@ -248,14 +244,14 @@ class AggregateSection(_Section):
     plants: AggregatePlants
 
 
-class TrainSection(_Section):
-    optimizer: Literal["rmsprop", "adam", "sgd"] = "rmsprop"
+class TrainSection(Section):
+    optimizer: Literal["rmsprop", "adam", "sgd"]
     lr: float = Field(gt=0, lt=1)
     epochs: int = Field(ge=1)
     batch_size: int = Field(ge=1)
     val_fraction: float = Field(gt=0, lt=1)
     seed: int = Field(ge=0)
-    device: Literal["auto", "cpu", "cuda"] = "auto"
+    device: Literal["auto", "cpu", "cuda"]
     num_threads: int = Field(ge=0, description="torch CPU threads; 0: torch's default")
     drop_final: float = Field(ge=0, description="s at the end of every trajectory left out of the imitation "
                                                 "loss (the finite horizon's end arcs); 0: none")
@@ -265,18 +261,14 @@ class TrainSection(_Section):
 
 
 # ------------------------------------------------------------------ evaluate
-class SuccessCriterion(WindowCriterion):
-    blowup: float = Field(gt=0)
-
-
-class MpcSection(_Section):
+class MpcSection(Section):
     n_traj: int = Field(ge=0, description="trajectories of each set run under MPC (first ones)")
     horizon: float = Field(gt=0, description="s, prediction horizon (multiple of ocp.dt)")
     recompute_every: int = Field(ge=1, description="steps between re-solves (in between: the plan)")
     max_cpu_time: float = Field(gt=0, description="s per MPC solve; then the last iterate is applied")
 
 
-class EvaluateRoles(_Section):
+class EvaluateRoles(Section):
     """Which evaluated policy plays which part in the thesis's tables and figures."""
 
     nominal_nn: str = Field(min_length=1, description="Table 4.2/4.4, Figs 4-3..4-6, 4-8")
@@ -284,9 +276,9 @@ class EvaluateRoles(_Section):
     robust_nn: str = Field(min_length=1, description="Table 4.4, Figs 4-5, 4-7, 4-9")
 
 
-class EvaluateSection(_Section):
+class EvaluateSection(Section):
     policies: list[str] = Field(min_length=1)
-    extra_policies: list[str] = []
+    extra_policies: list[str]
     sets: list[str] = Field(min_length=1)
     n_test: int = Field(ge=1)
     table_n: int = Field(ge=1)
@@ -312,7 +304,7 @@ class EvaluateSection(_Section):
 
 
 # ---------------------------------------------------------------- robustness
-class RandomProtocol(_Section):
+class RandomProtocol(Section):
     n: int = Field(ge=1, description="unfiltered initial states per set")
     sets: list[Literal["nominal", "perturbed"]] = Field(
         min_length=1, description="nominal: the nominal plant; perturbed: a plant per state drawn from "
@@ -322,7 +314,7 @@ class RandomProtocol(_Section):
                     "training box). Set it to test outside the box the networks were trained on")
 
 
-class MapProtocol(_Section):
+class MapProtocol(Section):
     n: int = Field(ge=1, description="initial states per cell, the same in every cell")
     mass_frac: list[float] = Field(min_length=1, description="added mass, fraction of m_p, at the holder")
     spring_scale: list[float] = Field(min_length=1, description="factor on k1, k2")
@@ -339,7 +331,7 @@ class MapProtocol(_Section):
         return self
 
 
-class CeilingSection(_Section):
+class CeilingSection(Section):
     random_n: int = Field(ge=0, description="first states of each random set whose ceiling is solved")
     map_n: int = Field(ge=0, description="first states of each map cell whose ceiling is solved")
     tighten: float = Field(gt=0.5, le=1.0, description="factor on the criterion's bounds inside the OCP")
@@ -347,11 +339,11 @@ class CeilingSection(_Section):
     shard_size: int = Field(ge=1, description="states per shard and per Dask task")
 
 
-class RobustnessMpc(_Section):
+class RobustnessMpc(Section):
     random_n: int = Field(ge=0, description="first states of each random set run under MPC")
 
 
-class RobustnessSection(_Section):
+class RobustnessSection(Section):
     seed: int = Field(ge=0)
     random: RandomProtocol
     map: MapProtocol
@@ -373,73 +365,67 @@ class RobustnessSection(_Section):
         return self
 
 
-# ----------------------------------------------------------------------- rig
-class SafetySection(_Section):
-    angle_limit: float = Field(gt=0, le=math.pi / 2)
-    max_late_ticks: int = Field(ge=1)
-    i_max: float = Field(gt=0)
-    watchdog_periods: int = Field(ge=1, le=100, description="control periods without a write after which the "
-                                                            "independent watchdog zeroes the drives")
-
-
-class RigSection(_Section):
-    """The rig: ``kind`` picks the twin or the NI DAQ; the rest is validated by
-    :mod:`rwip.rig` (its sections depend on the kind)."""
-
-    model_config = ConfigDict(extra="allow", frozen=True)
-    kind: Literal["twin", "daq"]
-    rate_hz: float = Field(gt=0, le=10000)
-    safety: SafetySection
-
-
 # ------------------------------------------------------------ tracking, dask
-class TrackingSection(_Section):
-    enabled: bool = True
+class TrackingSection(Section):
+    enabled: bool
     uri: str
     artifact_location: str
     experiment: str = Field(min_length=1)
 
 
-class ShardsSection(_Section):
+class ShardsSection(Section):
     overwrite: bool = Field(description="discard finished shards of another configuration instead of stopping")
 
 
-class ParallelSection(_Section):
-    scheduler: str | None = None
-    n_workers: int | None = Field(default=None, ge=1)
+class ParallelSection(Section):
+    scheduler: str | None
+    n_workers: int | None = Field(ge=1)
     threads_per_worker: int = Field(ge=1)
 
 
-class RwipConfig(_Section):
+class RwipConfig(Section):
+    # Sections are validated in this order and the first error is reported: a section
+    # comes after those its conf/ values interpolate (ocp.u_max from plant.i_max,
+    # filter.final from evaluate.success, rig.period from ocp.dt), so a bad value is
+    # named where the user set it.
     plant: PlantSection
     ocp: OcpSection
     sampling: SamplingSection
+    evaluate: EvaluateSection
     filter: FilterSection
     model: ModelSection
     train: TrainSection
-    evaluate: EvaluateSection
     robustness: RobustnessSection
-    rig: RigSection
+    rig: RigConfig
     tracking: TrackingSection
     parallel: ParallelSection
     shards: ShardsSection
-    scale_name: Literal["thesis", "quick"] = "thesis"
-    key: str | None = None
+    scale_name: Literal["thesis", "quick"]
+    key: str | None = Field(description="the stage's item: a sampling set or a train job (DVC foreach)")
 
     @model_validator(mode="after")
-    def _wheel_limit(self) -> "RwipConfig":
+    def _shared_limits(self) -> "RwipConfig":
+        # conf/ derives these by interpolation; an override of one side alone is caught here.
         if self.sampling.phidot_max > self.plant.wheel_speed_max:
             raise ValueError(f"sampling.phidot_max ({self.sampling.phidot_max}) must be <= plant.wheel_speed_max "
                              f"({self.plant.wheel_speed_max}): the drive cannot start a wheel beyond its limit")
+        if self.ocp.u_max > self.plant.i_max + 1e-12:
+            raise ValueError(f"ocp.u_max: {self.ocp.u_max} A exceeds the drives' plant.i_max = {self.plant.i_max} A "
+                             "(the expert would plan currents the plant cannot apply)")
+        if self.ocp.phidot_max > self.plant.wheel_speed_max + 1e-12:
+            raise ValueError(f"ocp.phidot_max: {self.ocp.phidot_max} rad/s exceeds plant.wheel_speed_max = "
+                             f"{self.plant.wheel_speed_max} rad/s")
+        if abs(self.rig.period - self.ocp.dt) > 1e-12:
+            raise ValueError(f"rig.period: {self.rig.period} s must equal ocp.dt = {self.ocp.dt:g} s (policies are "
+                             "trained, and costs computed, on the OCP grid)")
+        if self.rig.safety.i_max > self.plant.i_max + 1e-12:
+            raise ValueError(f"rig.safety.i_max: {self.rig.safety.i_max} A exceeds the drives' plant.i_max = "
+                             f"{self.plant.i_max} A")
         return self
 
 
-def location(loc: tuple[Any, ...]) -> str:
-    return ".".join(str(p) for p in loc if not str(p).startswith("function-after"))
-
-
 def validate(cfg: Mapping[str, Any]) -> RwipConfig:
-    """Validate a composed configuration (plain mapping) into :class:`RwipConfig`.
+    """Validate a composed configuration (plain mapping) into :class:`RwipConfig`, rig included.
 
     Raises
     ------
@@ -447,13 +433,14 @@ def validate(cfg: Mapping[str, Any]) -> RwipConfig:
         One line naming the first wrong key and what is allowed.
     """
     try:
-        validated = RwipConfig.model_validate(dict(cfg))
+        return RwipConfig.model_validate(dict(cfg))
     except ValidationError as exc:
         err = exc.errors()[0]
         key = location(err["loc"]) or "config"
         msg = err["msg"].removeprefix("Value error, ")
         if err["type"] == "extra_forbidden":
-            msg = "unknown key (check the spelling against conf/)"
+            group = key.split(".", 1)[0]
+            msg = f"unknown key (check the spelling against conf/{group + '/' if '.' in key else ''})"
         elif err["type"] == "missing":
             msg = "missing key"
         given = err.get("input")
@@ -464,9 +451,3 @@ def validate(cfg: Mapping[str, Any]) -> RwipConfig:
             # a cross-field rule already names its keys
             key, msg = first, msg.split(" ", 1)[1]
         raise ConfigError(key, f"{msg}{shown}") from None
-    # The rig's sections depend on its kind; rwip.rig validates them (all stages, so a
-    # typo under rig.* is caught before hours of OCP solving, not at the rig stage).
-    from rwip.rig.config import rig_config
-
-    rig_config(validated)
-    return validated

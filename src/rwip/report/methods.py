@@ -17,7 +17,6 @@ from typing import Any
 import rwip.criteria as cost_module
 from rwip.config.schema import RwipConfig
 from rwip.report.published import Published
-from rwip.rig.config import rig_config
 
 #: docs/errata.md, as the report states it: ``(title, template)``; ``{…}`` fields are
 #: filled by :func:`errata_text` from the configuration and the thesis values, so no
@@ -103,7 +102,7 @@ def errata_values(cfg: RwipConfig, pub: Published) -> dict[str, Any]:
     """The values :data:`ERRATA` refers to."""
     p = cfg.plant.params
     pert = cfg.sampling.perturbation
-    rc = rig_config(cfg)
+    rc = cfg.rig
     truth = rc.twin.truth
     mgl = p.m_p * p.g * p.l_p
     i_w_thesis = pub.table_4_1()["I_w"][0]
@@ -132,7 +131,7 @@ def errata_text(cfg: RwipConfig, pub: Published) -> str:
 def methods_text(cfg: RwipConfig) -> str:
     """The methods section (Markdown prose and bullets), every value from ``cfg``."""
     ocp, smp, flt, ev, mdl = cfg.ocp, cfg.sampling, cfg.filter, cfg.evaluate, cfg.model
-    rc = rig_config(cfg)
+    rc = cfg.rig
     s, f = ev.success, flt.final
     pert = smp.perturbation
     sets = ", ".join(f"{name} {st.n}{' (changed parameters)' if st.perturbed else ''}" for name, st in smp.sets.items())

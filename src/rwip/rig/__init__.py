@@ -5,14 +5,13 @@
 """
 
 from rwip.rig.base import ENCODER_NAMES, Measurement, Rig, StateEstimator
-from rwip.rig.config import RigConfig, rig_config
 from rwip.rig.episode import EpisodeLog, read_episode, run_episode, write_episode
 from rwip.rig.safety import SafeRig, SafetyStop, guarded
 from rwip.rig.session import make_rig, rig_session
 from rwip.rig.twin import DigitalTwin, Faults, equilibrium
 
 __all__ = [
-    "Rig", "Measurement", "StateEstimator", "ENCODER_NAMES", "RigConfig", "rig_config",
+    "Rig", "Measurement", "StateEstimator", "ENCODER_NAMES",
     "EpisodeLog", "run_episode", "read_episode", "write_episode", "SafeRig", "SafetyStop", "guarded",
     "make_rig", "rig_session", "DigitalTwin", "Faults", "equilibrium",
 ]

@@ -26,7 +26,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from rwip.rig.config import SensorsSection
+from rwip.config.rig import SensorsSection
 
 #: Encoder order in :attr:`Measurement.encoders`.
 ENCODER_NAMES: tuple[str, ...] = ("theta1", "theta2", "phi1", "phi2")

@@ -6,7 +6,7 @@ and y) on analog inputs; two analog outputs to the DEC drives in current mode. A
 channel names are in ``conf/rig/daq.yaml`` (``rig.daq``), scales in ``rig.sensors``.
 
 Timing: hardware-timed single point (``AcquisitionType.HW_TIMED_SINGLE_POINT``) at
-``rig.rate_hz``. The analog-input task owns the sample clock; every counter task and
+1/``rig.period``. The analog-input task owns the sample clock; every counter task and
 the output task are clocked from ``rig.daq.sample_clock`` (``/Dev1/ai/SampleClock``;
 the second card sees it over the RTSI cable). A read blocks until the next clock, so
 the loop runs at the hardware rate; an output written in tick k is generated at
@@ -39,7 +39,7 @@ from typing import Callable
 import numpy as np
 
 from rwip.rig.base import ENCODER_NAMES, Measurement
-from rwip.rig.config import DaqSection, RigConfig, SensorsSection
+from rwip.config.rig import DaqSection, RigConfig, SensorsSection
 
 log = logging.getLogger(__name__)
 

@@ -41,7 +41,7 @@ from rwip.plant.plant import Plant
 from rwip.policies.base import Policy, ZeroPolicy
 from rwip import thesis
 from rwip.rig.base import StateEstimator
-from rwip.rig.config import SysidSection
+from rwip.config.rig import SysidSection
 from rwip.rig.episode import EpisodeLog, read_episode, run_episode
 from rwip.rig.safety import SafeRig
 

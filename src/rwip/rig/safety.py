@@ -27,7 +27,7 @@ from typing import Iterator
 
 import numpy as np
 
-from rwip.config.schema import SafetySection
+from rwip.config.rig import SafetySection
 from rwip.rig.base import Measurement, Rig
 from rwip.rig.watchdog import DeadlineWatchdog
 

@@ -16,7 +16,7 @@ import numpy as np
 from rwip.config.schema import RwipConfig
 from rwip.errors import ConfigError
 from rwip.rig.base import Rig, StateEstimator
-from rwip.rig.config import RigConfig
+from rwip.config.rig import RigConfig
 from rwip.rig.safety import SafeRig, guarded
 from rwip.rig.twin import DigitalTwin, Faults
 

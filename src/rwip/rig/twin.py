@@ -34,7 +34,7 @@ from rwip.plant.plant import Plant
 from rwip.plant.simulate import limit_currents
 from rwip.policies.base import Policy
 from rwip.rig.base import Measurement, body_rates, encoder_resolution
-from rwip.rig.config import RigConfig, SensorsSection, TwinSection
+from rwip.config.rig import RigConfig, SensorsSection, TwinSection
 
 
 @dataclass

@@ -5,7 +5,7 @@ ocp.dt=-1`` composed a bad value, the first stage whose parameters changed lost 
 outputs and only then failed its own validation. This stage sits upstream of every
 other (``sysid_record`` depends on its output, and everything depends on
 ``sysid_record``), depends on the whole ``params.yaml``, and runs every check a stage
-would run on the configuration alone (schema, rig, the OCP and its window box, the
+would run on the configuration alone (the schema, rig included; the OCP and its window box; the
 success windows); a bad value stops ``dvc repro`` here, one line naming the key, with
 every output of the last good run in place. Its output is constant, so passing it
 never invalidates a downstream stage.
@@ -44,9 +44,7 @@ def run(cfg: Any) -> dict[str, Any]:
     from rwip.evaluation.rollout import RolloutSettings
     from rwip.ocp import OcpProblem
     from rwip.ocp.generate import expert_box
-    from rwip.rig.config import rig_config
 
-    rig_config(cfg)
     problem = OcpProblem.from_config(cfg.ocp)
     n = problem.n_steps + 1
     window_length(n, cfg.ocp.dt, cfg.evaluate.success.window, "evaluate.success.window")

@@ -16,7 +16,6 @@ from typing import Any
 import numpy as np
 import yaml
 
-from rwip.rig.config import rig_config
 from rwip.rig.episode import DataFileError, read_episode
 from rwip.rig.identification import FREE_RECORDS, SPIN_RECORDS, identify, plot_fig_4_2, table_4_1
 from rwip.stages._app import StageContext, launch, write_json
@@ -33,7 +32,7 @@ def _atomic_text(path: Path, text: str) -> None:
 
 def run(ctx: StageContext) -> dict[str, Any]:
     cfg = ctx.cfg
-    rc = rig_config(cfg)
+    rc = cfg.rig
     src = ctx.paths.sysid_record()
     info_path = src / "records.json"
     if not info_path.exists():

@@ -17,7 +17,6 @@ import os
 from typing import Any
 
 from rwip.config import load_plant_params
-from rwip.rig.config import rig_config
 from rwip.rig.session import rig_session
 from rwip.rig.trials import (
     build_policy, initial_positions, plot_trials, run_trials, table_4_5, table_4_6, thesis_roles,
@@ -32,7 +31,7 @@ log = logging.getLogger(__name__)
 
 def run(ctx: StageContext) -> dict[str, Any]:
     cfg = ctx.cfg
-    rc = rig_config(cfg)
+    rc = cfg.rig
     tr = rc.trials
     nominal = load_plant_params(cfg, ctx.paths)
     policies = {name: build_policy(name, cfg, ctx.paths, nominal) for name in tr.policies}

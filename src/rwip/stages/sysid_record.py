@@ -13,7 +13,6 @@ from typing import Any
 
 import numpy as np
 
-from rwip.rig.config import rig_config
 from rwip.rig.identification import FREE_RECORDS, SPIN_RECORDS, record_all
 from rwip.rig.session import rig_session
 from rwip.rig.twin import DigitalTwin
@@ -26,7 +25,7 @@ STAGE = "sysid_record"
 
 def run(ctx: StageContext) -> dict[str, Any]:
     cfg = ctx.cfg
-    rc = rig_config(cfg)
+    rc = cfg.rig
     out = ctx.paths.sysid_record(write=True)
     out.mkdir(parents=True, exist_ok=True)
     # Records are taken into the work folder, a killed session keeps the finished ones,
