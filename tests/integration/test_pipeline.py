@@ -97,14 +97,57 @@ def test_every_declared_output_exists_and_is_well_formed(pipeline):
         json.loads(metrics.read_text())
 
 
-def test_report_has_all_six_thesis_tables_with_numbers(pipeline):
+def _report_table(text: str, table: str) -> list[dict[str, str]]:
+    """The rows of the report's "Table <table>: …" as {column: cell} (not the robustness
+    section's "Table 4.4 on random initial conditions", which has its own test below)."""
+    m = re.search(rf"\*\*Table {re.escape(table)}:[^\n]*\*\*\n\n((\|.*\n)+)", text)
+    assert m, f"Table {table} missing from the report"
+    lines = m.group(1).splitlines()
+    header = [c.strip() for c in lines[0].strip("|").split("|")]
+    rows = [dict(zip(header, (c.strip() for c in line.strip("|").split("|")))) for line in lines[2:]]
+    assert rows, f"Table {table} has no rows"
+    return rows
+
+
+def _close(cell: str, value: float) -> bool:
+    """A printed number (4 significant digits, or a percentage) against the stage's value."""
+    number = float(cell.rstrip(" %"))
+    return abs(number - value) <= 5e-4 * max(abs(value), 1e-12) + 1e-12
+
+
+def test_report_tables_print_the_numbers_of_the_stage_metrics(pipeline):
     text = (pipeline / "reports" / "report" / "report.md").read_text()
     assert (pipeline / "reports" / "report" / "report.html").stat().st_size > 1000
-    for table in ("4.1", "4.2", "4.3", "4.4", "4.5", "4.6"):
-        m = re.search(rf"\*\*Table {re.escape(table)}[^\n]*\*\*\n\n(\|.*\n)+", text)
-        assert m, f"Table {table} missing from the report"
-        body = m.group(0).splitlines()[3:]
-        assert any(re.search(r"\d", row) for row in body), f"Table {table} has no numbers"
+    sets = {"nominal parameters": "nominal", "changed parameters": "perturbed"}
+    ev = json.loads((pipeline / "reports" / "evaluate" / "metrics.json").read_text())
+    cfg = yaml.safe_load((pipeline / "params.yaml").read_text())["evaluate"]
+    assert cfg["table_n"] == cfg["n_test"], "Tables 4.2/4.3 use the first table_n: compare them only when all"
+    checked = 0
+    for table in ("4.2", "4.3", "4.4"):
+        for row in _report_table(text, table):
+            if row["policy"] not in ev["policies"]:
+                continue
+            m = ev["policies"][row["policy"]][sets[row["parameters"]]]
+            assert int(row["n"]) == m["n"], (table, row)
+            if table == "4.4":
+                assert int(row["successes"]) == m["successes"], (table, row)
+                assert _close(row["success rate"], 100 * m["success_rate"]), (table, row)
+            else:
+                assert int(row["failures"]) == m["n"] - m["successes"], (table, row)
+            checked += 1
+    rig = json.loads((pipeline / "data" / "rig_trials" / "metrics.json").read_text())
+    for row in _report_table(text, "4.5"):
+        assert int(row["successes"]) == rig[f"successes.{row['policy']}.{row['added mass [g]']}g"], row
+        checked += 1
+    for row in _report_table(text, "4.6"):
+        assert _close(row["mean cost"], rig[f"mean_cost.{row['policy']}.{row['added mass [g]']}g"]), row
+        checked += 1
+    ident = json.loads((pipeline / "data" / "identify" / "metrics.json").read_text())
+    fitted = [r for r in _report_table(text, "4.1") if r["source"] == "fit"]
+    for row in fitted:
+        key = re.sub(r"^([kb])_(\d)$", r"\1\2", row["symbol"])  # k_1 -> k1; b_w1, theta1_0 as they are
+        assert _close(row["ours"], ident[key]), row
+    assert fitted and checked >= 12, checked
 
 
 def test_second_repro_has_nothing_to_do(pipeline):
