@@ -19,10 +19,10 @@ pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 
 KINDS = {
     "fnn": lambda: FNN([32, 32, 32], i_max=3.0),
-    "rnn": lambda: RecurrentNet("rnn", 16, 2, [16, 16], 0.0, window=4),
-    "lstm": lambda: RecurrentNet("lstm", 16, 2, [16, 16], 0.25, window=5, with_currents=True),
-    "rnn_stateful": lambda: StatefulRecurrentNet("rnn", 16, 2, [16, 16], 0.0),
-    "lstm_stateful": lambda: StatefulRecurrentNet("lstm", 16, 2, [16, 16], 0.25, with_currents=True),
+    "rnn": lambda: RecurrentNet("rnn", 16, 2, [16, 16], 0.0, window=4, i_max=3.0),
+    "lstm": lambda: RecurrentNet("lstm", 16, 2, [16, 16], 0.25, window=5, with_currents=True, i_max=3.0),
+    "rnn_stateful": lambda: StatefulRecurrentNet("rnn", 16, 2, [16, 16], 0.0, i_max=3.0),
+    "lstm_stateful": lambda: StatefulRecurrentNet("lstm", 16, 2, [16, 16], 0.25, with_currents=True, i_max=3.0),
 }
 
 

@@ -9,11 +9,11 @@ import pandas as pd
 import pytest
 
 from rwip.config import compose
-from rwip.rig.episode import EpisodeLog, read_episode
-from rwip.rig.identification import (
-    FREE_RECORDS, SPIN_RECORDS, fit_spindown, identify, record_all, table_4_1,
-)
+from rwip.data.episodes import EpisodeLog, read_episode
+from rwip.rig.recording import record_all
 from rwip.rig.session import rig_session
+from rwip.sysid.fit import FREE_RECORDS, SPIN_RECORDS, fit_spindown, identify
+from rwip.sysid.tables import table_4_1
 
 TRUTH_B = {  # a second, quite different rig, with coarser encoders and noisier gyros
     "rig.twin.truth.k1": 11.4, "rig.twin.truth.k2": 7.5, "rig.twin.truth.b1": 0.115,

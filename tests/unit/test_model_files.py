@@ -20,7 +20,7 @@ from rwip.policies.exported import save_policy
 from rwip.policies.networks import FNN, StatefulRecurrentNet
 from rwip.training.loop import _save
 torch.manual_seed(0)
-net = FNN([8, 8], i_max=3.0) if sys.argv[2] == "fnn" else StatefulRecurrentNet("lstm", 8, 2, [8], 0.0, False, 3.0)
+net = FNN([8, 8], i_max=3.0) if sys.argv[2] == "fnn" else StatefulRecurrentNet("lstm", 8, 2, [8], 0.0, False, i_max=3.0)
 net.set_scaling(np.zeros(6), np.ones(6))
 out = Path(sys.argv[1])
 save_policy(net, out, "same")

@@ -123,9 +123,9 @@ def test_batch_of_different_plants_equals_single_runs(rng):
         def act(self, x):
             return np.tile([0.4, -0.3], (len(x), 1))
 
-    batch = simulate(x0, Const(), 0.5, 0.01, params=plants)
+    batch = simulate(x0, Const(), 0.5, 0.01, params=plants, i_max=3.0)
     for i, p in enumerate(plants):
-        single = simulate(x0[i], Const(), 0.5, 0.01, plant=Plant(p))
+        single = simulate(x0[i], Const(), 0.5, 0.01, plant=Plant(p), i_max=3.0)
         np.testing.assert_allclose(batch.x[i], single.x[0], rtol=0, atol=1e-12)
     # Different plants really give different trajectories.
     assert np.abs(batch.x[0, -1] - batch.x[1, -1]).max() > 1e-4
@@ -154,7 +154,7 @@ def test_wheel_speed_limit_blocks_further_acceleration():
         def act(self, x):
             return np.full((len(x), 2), 3.0)
 
-    res = simulate(np.zeros(6), Push(), 2.0, 0.01, wheel_speed_max=50.0)
+    res = simulate(np.zeros(6), Push(), 2.0, 0.01, i_max=3.0, wheel_speed_max=50.0)
     assert res.speed_limited.any()
     assert res.x[0, :, 4:].max() < 50.0 + 3 * 0.01 * 500  # at most one step past the limit
 

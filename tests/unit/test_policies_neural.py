@@ -55,7 +55,7 @@ def test_window_set_gathers_the_same_windows(rng):
 def test_step_by_step_act_equals_the_network_on_the_whole_sequence(rng, cell, with_currents):
     torch.manual_seed(0)
     x, _ = _trajectories(rng)
-    net = _scaled(RecurrentNet(cell, 16, 2, [16, 16], 0.25, window=6, with_currents=with_currents), x)
+    net = _scaled(RecurrentNet(cell, 16, 2, [16, 16], 0.25, window=6, with_currents=with_currents, i_max=3.0), x)
     policy = torch_policy(net)
     assert isinstance(policy, Policy)
     policy.reset(3)
@@ -75,7 +75,7 @@ def test_step_by_step_act_equals_the_network_on_the_whole_sequence(rng, cell, wi
 def test_dropout_is_off_at_inference(rng):
     torch.manual_seed(1)
     x, _ = _trajectories(rng)
-    net = _scaled(RecurrentNet("lstm", 16, 1, [16], 0.5, window=3), x)
+    net = _scaled(RecurrentNet("lstm", 16, 1, [16], 0.5, window=3, i_max=3.0), x)
     policy = torch_policy(net)
     policy.reset(3)
     a = policy.act(x[:, 0])
@@ -122,7 +122,7 @@ def test_stateful_step_by_step_act_equals_the_full_sequence_forward(rng, cell, w
     carried equals the network run over the whole sequence from t = 0, to 1e-6 A."""
     torch.manual_seed(0)
     x, _ = _trajectories(rng, n=60)
-    net = _scaled(StatefulRecurrentNet(cell, 16, 2, [16, 16], 0.25, with_currents=with_currents), x)
+    net = _scaled(StatefulRecurrentNet(cell, 16, 2, [16, 16], 0.25, with_currents=with_currents, i_max=3.0), x)
     policy = torch_policy(net)
     assert isinstance(policy, StatefulPolicy) and isinstance(policy, Policy)
     policy.reset(3)
@@ -145,7 +145,7 @@ def test_chunks_with_carried_state_equal_the_whole_sequence(rng):
     """Truncated-BPTT chunks see the same forward pass as the whole trajectory."""
     torch.manual_seed(3)
     x, u = _trajectories(rng, n=50)
-    net = _scaled(StatefulRecurrentNet("lstm", 16, 2, [16], 0.0, with_currents=True), x)
+    net = _scaled(StatefulRecurrentNet("lstm", 16, 2, [16], 0.0, with_currents=True, i_max=3.0), x)
     seq = SequenceSet.build(x, u, with_currents=True)
     assert seq.features.shape == (3, 50, 8) and len(seq) == 150
     np.testing.assert_allclose(seq.features.numpy(), step_features(x, u, True)[:, :50], rtol=1e-6)

@@ -30,7 +30,8 @@ from rwip.report import render
 from rwip.report.build import build_report
 from rwip.report.published import load_published
 from rwip.report.tables import ci_text
-from rwip.rig import identification, trials
+from rwip.rig import trials
+from rwip.sysid import fit as sysid_fit, tables as sysid_tables
 from rwip.thesis import THESIS_VALUES
 from rwip.stages import report as stage
 from rwip.stages._app import execute, write_json
@@ -45,20 +46,20 @@ def _identify(paths: Paths, cfg) -> None:
     base = cfg.plant.params.to_params()
     t = np.linspace(0.0, 1.0, 21)
     meas = np.stack([np.stack([0.1 * np.cos(5 * t), 0.01 * t], axis=-1)] * 2)
-    free = identification.FreeFit(
+    free = sysid_fit.FreeFit(
         values={"k1": 12.7, "k2": 6.7, "b1": 0.088, "b2": 0.121, "theta1_0": 0.004, "theta2_0": -0.007},
         stderr={"k1": 0.01, "k2": 0.01, "b1": 1e-3, "b2": 1e-3, "theta1_0": 1e-4, "theta2_0": 1e-4},
         x0=np.zeros((2, 6)), t=t, measured=meas, simulated=meas * 1.01, rms=1e-3, nfev=12)
-    spins = [identification.SpindownFit(w, b, 1e-6, 100.0, b / base.I_w, t, 100 * np.exp(-t), 100 * np.exp(-t), 0.1)
+    spins = [sysid_fit.SpindownFit(w, b, 1e-6, 100.0, b / base.I_w, t, 100 * np.exp(-t), 100 * np.exp(-t), 0.1)
              for w, b in ((0, 1.1e-4), (1, 0.95e-4))]
     values = {**{k: free.values[k] for k in ("k1", "k2", "b1", "b2")}, "b_w1": 1.1e-4, "b_w2": 0.95e-4}
-    ident = identification.Identification(dataclasses.replace(base, **values), free, spins)
-    table = identification.table_4_1(ident, {"k1": 12.9, "k2": 6.6})
+    ident = sysid_fit.Identification(dataclasses.replace(base, **values), free, spins)
+    table = sysid_tables.table_4_1(ident, {"k1": 12.9, "k2": 6.6})
     out = paths.identify(write=True)
     out.mkdir(parents=True, exist_ok=True)
     table.to_csv(out / "table_4_1.csv", index=False)
     write_json(out / "table_4_1.json", json.loads(table.to_json(orient="records")))
-    identification.plot_fig_4_2(ident, out / "fig_4_2.png")
+    sysid_tables.plot_fig_4_2(ident, out / "fig_4_2.png")
     write_json(out / "metrics.json", {"k1": 12.7, "wall_time_s": 2.5})
     write_json(paths.sysid_record(write=True) / "metrics.json", {"n_records": 4, "rig_kind": "twin",
                                                                   "wall_time_s": 4.0})

@@ -10,7 +10,8 @@ from rwip.config import compose
 from rwip.policies import LinearPolicy, Policy, ZeroPolicy, lqr_policy
 from rwip.plant import Plant
 from rwip.rig.base import StateEstimator
-from rwip.rig.episode import read_episode, run_episode
+from rwip.data.episodes import read_episode
+from rwip.rig.episode import run_episode
 from rwip.rig.safety import SafeRig, guarded
 from rwip.rig.twin import DigitalTwin, Faults
 
@@ -19,7 +20,7 @@ from rwip.rig.twin import DigitalTwin, Faults
 def setup():
     cfg = compose(["plant.source=config"])
     rc = cfg.rig
-    policy = lqr_policy(Plant(cfg.plant.params.to_params()), cfg.ocp.Q, cfg.ocp.R, cfg.ocp.dt)
+    policy = lqr_policy(Plant(cfg.plant.params.to_params()), cfg.ocp.Q, cfg.ocp.R, cfg.ocp.dt, rc.safety.i_max)
     return cfg, rc, policy
 
 
@@ -79,7 +80,7 @@ def test_sensor_faults_stop_with_zero_current_and_log(setup, tmp_path, fault, re
     path = tmp_path / "trial.parquet"
     with guarded(safe):
         safe.place(np.array([0.1, -0.1]), 0)
-        ep = run_episode(safe, est, LinearPolicy(np.full((2, 6), -5.0)), 100, {"case": reason}, path)
+        ep = run_episode(safe, est, LinearPolicy(np.full((2, 6), -5.0), setup[1].safety.i_max), 100, {"case": reason}, path)
     expected_tick = {"angle_limit": 40, "nan_sensor": 37, "late_ticks": 45}[reason]
     assert ep.reason == reason and ep.meta["stop_tick"] == expected_tick
     assert_zero_from(twin, expected_tick)
@@ -99,7 +100,7 @@ def test_angle_overrange_from_the_motion(setup, tmp_path):
     gain[:, 3] = 100.0
     with guarded(safe):
         safe.place(np.array([0.05, 0.05]), 0)
-        ep = run_episode(safe, est, LinearPolicy(gain), 1000)
+        ep = run_episode(safe, est, LinearPolicy(gain, setup[1].safety.i_max), 1000)
     assert ep.reason == "angle_limit"
     assert np.max(np.abs(twin.state[:2])) > setup[1].safety.angle_limit
     assert_zero_from(twin, ep.meta["stop_tick"])
@@ -163,25 +164,25 @@ def test_a_policy_raising_systemexit_leaves_an_aborted_log_not_a_completed_one(s
 def test_a_signal_during_the_log_write_still_leaves_the_log(setup, tmp_path, monkeypatch):
     import signal
 
-    from rwip.rig import episode
+    from rwip.data import episodes
 
     # Python's own Ctrl-C handler, whatever this process inherited: a shell starts a
     # background job with SIGINT ignored, and then no signal would arrive at all.
     saved = signal.signal(signal.SIGINT, signal.default_int_handler)
     twin, safe, est = make(setup)
     path = tmp_path / "s.parquet"
-    real = episode.pq.write_table
+    real = episodes.pq.write_table
 
     def write_then_signal(table, where, *a, **k):
         signal.raise_signal(signal.SIGINT)  # Ctrl-C lands in the middle of the write (in this thread)
         real(table, where, *a, **k)
 
-    monkeypatch.setattr(episode.pq, "write_table", write_then_signal)
+    monkeypatch.setattr(episodes.pq, "write_table", write_then_signal)
     with pytest.raises(KeyboardInterrupt):
         with guarded(safe):
             safe.place(np.zeros(2), 0)
             run_episode(safe, est, ZeroPolicy(), 30, path=path)
-    monkeypatch.setattr(episode.pq, "write_table", real)
+    monkeypatch.setattr(episodes.pq, "write_table", real)
     signal.signal(signal.SIGINT, saved)
     assert read_episode(path).reason == "completed"
     assert not list(tmp_path.glob(".*.tmp"))

@@ -15,7 +15,8 @@ from rwip.errors import ConfigError
 from rwip.paths import Paths
 from rwip.plant import Plant
 from rwip.policies import lqr_policy
-from rwip.rig.episode import read_episode, run_episode
+from rwip.data.episodes import read_episode, write_episode
+from rwip.rig.episode import run_episode
 from rwip.rig.session import rig_session
 from rwip.rig.trials import build_policy, initial_positions, run_trials, trial_success
 from rwip.rig.twin import equilibrium
@@ -27,7 +28,7 @@ from rwip.stages._app import execute
 def setup():
     cfg = compose(["plant.source=config"])
     rc = cfg.rig
-    nominal = lqr_policy(Plant(cfg.plant.params.to_params()), cfg.ocp.Q, cfg.ocp.R, cfg.ocp.dt)
+    nominal = lqr_policy(Plant(cfg.plant.params.to_params()), cfg.ocp.Q, cfg.ocp.R, cfg.ocp.dt, rc.safety.i_max)
     return cfg, rc, nominal
 
 
@@ -91,7 +92,6 @@ def test_run_trials_resumes_and_redoes_interrupted(setup, tmp_path):
     # An interrupted trial is not finished: rewrite one log as 'interrupted'.
     ep = read_episode(logs[1])
     ep.meta["reason"] = "interrupted"
-    from rwip.rig.episode import write_episode
     write_episode(ep, logs[1])
     stamps[logs[1].name] = logs[1].stat().st_mtime_ns
     logs[2].unlink()

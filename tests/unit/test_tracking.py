@@ -106,11 +106,11 @@ def test_registered_model_runs_on_shapes_other_than_its_example(tmp_path, monkey
 
     torch.manual_seed(0)
     if arch == "lstm":
-        net = StatefulRecurrentNet("lstm", 8, 2, [8], 0.25, False, 3.0).eval()
+        net = StatefulRecurrentNet("lstm", 8, 2, [8], 0.25, False, i_max=3.0).eval()
         # A slice of a longer array, as the training job passes it (not contiguous).
         example, axes, shapes = np.random.default_rng(0).normal(size=(4, 80, 6))[:2, :50], (0, 1), [(3, 120, 6), (1, 1, 6), (5, 50, 6)]
     else:
-        net = FNN([8, 8], "relu", 3.0).eval()
+        net = FNN([8, 8], "relu", i_max=3.0).eval()
         example, axes, shapes = np.random.default_rng(0).normal(size=(4, 1, 6)), (0,), [(1, 1, 6), (9, 1, 6)]
     uri = f"sqlite:///{tmp_path / 'store.db'}"
     monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)

@@ -275,6 +275,22 @@ class EvaluateRoles(Section):
     rnn_nn: str = Field(min_length=1, description="Table 4.3")
     robust_nn: str = Field(min_length=1, description="Table 4.4, Figs 4-5, 4-7, 4-9")
 
+    def by_policy(self, roles: tuple[str, ...] | None = None) -> dict[str, str]:
+        """Policy name -> role: the inverse of this section.
+
+        Parameters
+        ----------
+        roles : tuple of str, optional
+            The roles to invert, in order (default: all, ``nominal_nn``, ``rnn_nn``,
+            ``robust_nn``). Where two of them name the same policy, the later wins.
+        """
+        fields = type(self).model_fields
+        names = tuple(fields) if roles is None else roles
+        unknown = [r for r in names if r not in fields]
+        if unknown:
+            raise ValueError(f"unknown role(s) {unknown}; evaluate.roles has {', '.join(fields)}")
+        return {getattr(self, r): r for r in names}
+
 
 class EvaluateSection(Section):
     policies: list[str] = Field(min_length=1)

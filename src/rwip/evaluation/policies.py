@@ -1,6 +1,6 @@
 """Build every policy named in ``evaluate.policies`` / ``evaluate.extra_policies``.
 
-Built-in names:
+Built-in names (:mod:`rwip.policies.builtin`, with the current limit ``plant.i_max``):
 
 ``free``
     Zero current: the plant's free response.
@@ -17,6 +17,7 @@ Built-in names:
 ``mpc``
     Receding-horizon OCP on each trajectory's true plant (``evaluate.mpc``), the
     gold-standard reference; run on the first ``evaluate.mpc.n_traj`` trajectories.
+    Built here (it needs the OCP solver).
 
 Any other name is a trained model: the folder ``Paths.model(name)`` loaded with
 :func:`rwip.policies.exported.load_policy` on the runtime ``evaluate.backend``
@@ -35,12 +36,10 @@ from rwip.evaluation.data import TestSet
 from rwip.paths import Paths
 from rwip.plant.params import PlantParams
 from rwip.plant.plant import Plant
-from rwip.policies.base import Policy, ZeroPolicy, lqr_policy, plant_lqr_policy
-from rwip.policies.replay import ReplayPolicy
+from rwip.policies.base import Policy
+from rwip.policies.builtin import BUILTIN, BuiltinPolicies
 
 log = logging.getLogger(__name__)
-
-BUILTIN = ("free", "lqr", "lqr_true", "ocp_replay", "mpc")
 
 
 def _grid_multiple(value: float, step: float) -> bool:
@@ -80,7 +79,7 @@ class PolicyFactory:
         self.paths = paths
         self.plant = plant or Plant()
         self._nominal = nominal
-        self._lqr: Policy | None = None
+        self._builtin: BuiltinPolicies | None = None
         self._mpc_solver: Any = None
         self._loaded: dict[str, Policy] = {}
 
@@ -92,11 +91,13 @@ class PolicyFactory:
             self._nominal = load_plant_params(self.cfg, self.paths)
         return self._nominal
 
-    def lqr(self) -> Policy:
-        if self._lqr is None:
+    def builtin(self) -> BuiltinPolicies:
+        """The built-in policies, saturated at ``plant.i_max`` (the nominal LQR designed once)."""
+        if self._builtin is None:
             ocp = self.cfg.ocp
-            self._lqr = lqr_policy(Plant(self.nominal()), ocp.Q, ocp.R, ocp.dt, i_max=self.cfg.plant.i_max)
-        return self._lqr
+            self._builtin = BuiltinPolicies(self.cfg.plant.i_max, ocp.Q, ocp.R, ocp.dt, nominal=self.nominal,
+                                            plant=self.plant)
+        return self._builtin
 
     def mpc_solver(self) -> Any:
         """The MPC's OCP solver (``evaluate.mpc.horizon``), built once."""
@@ -166,21 +167,16 @@ class PolicyFactory:
         """
         if extra_path is not None:
             return self.extra(extra_path, name), test_set
-        if name == "free":
-            return ZeroPolicy(), test_set
-        if name == "lqr":
-            return self.lqr(), test_set
-        if name == "lqr_true":
-            ocp = self.cfg.ocp
-            return plant_lqr_policy(self.plant, test_set.params, ocp.Q, ocp.R, ocp.dt, self.cfg.plant.i_max), test_set
-        if name == "ocp_replay":
-            return ReplayPolicy(test_set.u_ocp), test_set
         if name == "mpc":
             from rwip.policies.mpc import MpcPolicy
 
             n = self.cfg.evaluate.mpc.n_traj if mpc_n is None else mpc_n
             sub = test_set.head(min(n, len(test_set)))
             return MpcPolicy(self.mpc_solver(), sub.params, self.cfg.evaluate.mpc.recompute_every), sub
+        if name in BUILTIN:
+            # The OCP's currents only where they are replayed: a robustness group has none.
+            u_ocp = test_set.u_ocp if name == "ocp_replay" else None
+            return self.builtin().build(name, params=test_set.params, u_ocp=u_ocp), test_set
         return self.trained(name), test_set
 
     def check(self) -> None:

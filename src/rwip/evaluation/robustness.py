@@ -389,7 +389,7 @@ def run_robustness(cfg: Any, paths: Any, out_dir: Path, tracker: Tracker | None 
 
     r = cfg.evaluate.roles
     names = {"nominal_nn": r.nominal_nn, "robust_nn": r.robust_nn, "rnn_nn": r.rnn_nn}
-    roles = {v: k for k, v in names.items()}
+    roles = r.by_policy(tuple(names))
     evaluated = set(results["policy"])
     pairs = []
     for a, b in cfg.robustness.compare:

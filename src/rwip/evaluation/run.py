@@ -29,11 +29,12 @@ from rwip.data.trajectories import write_parquet
 from rwip.errors import ConfigError
 from rwip.evaluation import figures
 from rwip.evaluation.data import TestSet, load_test_set
-from rwip.evaluation.policies import BUILTIN, PolicyFactory, policy_specs
+from rwip.evaluation.policies import PolicyFactory, policy_specs
 from rwip.evaluation.rollout import RolloutSettings, evaluate_policy
 from rwip.evaluation.summary import summarize, thesis_tables
 from rwip.paths import Paths
 from rwip.plant.plant import Plant
+from rwip.policies.builtin import BUILTIN
 from rwip.tracking import Tracker
 
 log = logging.getLogger(__name__)

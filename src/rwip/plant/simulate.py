@@ -68,7 +68,8 @@ def simulate(
     dt: float,
     plant: Plant | None = None,
     params: PlantParams | list | np.ndarray | None = None,
-    i_max: float = 3.0,
+    *,
+    i_max: float,
     wheel_speed_max: float | None = None,
     substeps: int = 1,
 ) -> SimulationResult:
@@ -87,7 +88,7 @@ def simulate(
     params : optional
         Per-row parameters (one set, a list of B sets or a (B, N_PARAMS) array).
     i_max : float
-        Current saturation, A.
+        Current saturation, A (keyword only, no default: ``plant.i_max``).
     wheel_speed_max : float, optional
         Wheel speed limit, rad/s (none by default).
     substeps : int

@@ -59,7 +59,7 @@ class LinearPolicy(Policy):
         Saturation, A.
     """
 
-    def __init__(self, gain: np.ndarray, i_max: float = 3.0, name: str = "lqr") -> None:
+    def __init__(self, gain: np.ndarray, i_max: float, name: str = "lqr") -> None:
         self.gain = np.asarray(gain, dtype=float)
         self.i_max = i_max
         self.name = name
@@ -98,8 +98,9 @@ def lqr_gain(
     return k, p
 
 
-def lqr_policy(plant, q_diag, r_diag, dt: float, i_max: float = 3.0) -> LinearPolicy:
-    """Discrete LQR on the plant's linearisation at the upright origin, saturated."""
+def lqr_policy(plant, q_diag, r_diag, dt: float, i_max: float) -> LinearPolicy:
+    """Discrete LQR on the plant's linearisation at the upright origin, saturated at
+    ±``i_max`` A (the caller's limit: ``plant.i_max`` or ``rig.safety.i_max``)."""
     a, b = plant.linearize()
     k, _ = lqr_gain(a, b, np.diag(q_diag), np.diag(r_diag), dt)
     return LinearPolicy(k, i_max=i_max, name="lqr")

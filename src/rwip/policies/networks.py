@@ -134,12 +134,12 @@ class FNN(PolicyNet):
         Widths of the hidden layers.
     activation : {"relu", "tanh", "elu"}
     i_max : float
-        Output bound, A.
+        Output bound, A (keyword only, no default: ``plant.i_max``).
     """
 
     kind = "fnn"
 
-    def __init__(self, hidden: list[int], activation: str = "relu", i_max: float = 3.0) -> None:
+    def __init__(self, hidden: list[int], activation: str = "relu", *, i_max: float) -> None:
         super().__init__(n_features=len(STATE_NAMES), window=1, i_max=i_max)
         self.hidden = [int(h) for h in hidden]
         self.activation = activation
@@ -177,7 +177,7 @@ class RecurrentNet(PolicyNet):
     with_currents : bool
         Whether each step also carries the previous currents (F = 8 instead of 6).
     i_max : float
-        Output bound, A.
+        Output bound, A (keyword only, no default: ``plant.i_max``).
     """
 
     def __init__(
@@ -189,7 +189,8 @@ class RecurrentNet(PolicyNet):
         dropout: float,
         window: int,
         with_currents: bool = False,
-        i_max: float = 3.0,
+        *,
+        i_max: float,
     ) -> None:
         super().__init__(n_features=len(feature_names(with_currents)), window=window, i_max=i_max)
         _build_recurrent(self, cell, hidden, layers, head, dropout, with_currents)
@@ -228,7 +229,7 @@ class StatefulRecurrentNet(PolicyNet):
     with_currents : bool
         Each step also carries the previous currents (F = 8 instead of 6; zero at t = 0).
     i_max : float
-        Output bound, A.
+        Output bound, A (keyword only, no default: ``plant.i_max``).
 
     Notes
     -----
@@ -246,7 +247,8 @@ class StatefulRecurrentNet(PolicyNet):
         head: list[int],
         dropout: float,
         with_currents: bool = False,
-        i_max: float = 3.0,
+        *,
+        i_max: float,
     ) -> None:
         # window = 1: each call consumes one new step; the past lives in the carried state.
         super().__init__(n_features=len(feature_names(with_currents)), window=1, i_max=i_max)
@@ -438,17 +440,17 @@ def network_from_spec(spec: Mapping[str, Any]) -> PolicyNet:
     """
     kind = spec.get("kind")
     if kind == "fnn":
-        return FNN(list(spec["hidden"]), spec.get("activation", "relu"), float(spec["i_max"]))
+        return FNN(list(spec["hidden"]), spec.get("activation", "relu"), i_max=float(spec["i_max"]))
     if kind in ("rnn", "lstm"):
         mode = spec.get("mode", "window")  # specs written before stateful mode existed are window models
         if mode == "stateful":
             return StatefulRecurrentNet(kind, int(spec["hidden"]), int(spec["layers"]), list(spec["head"]),
                                         float(spec["dropout"]), bool(spec.get("with_currents", False)),
-                                        float(spec["i_max"]))
+                                        i_max=float(spec["i_max"]))
         if mode != "window":
             raise ValueError(f"unknown recurrent mode {mode!r} (one of {', '.join(MODES)})")
         return RecurrentNet(kind, int(spec["hidden"]), int(spec["layers"]), list(spec["head"]), float(spec["dropout"]),
-                            int(spec["window"]), bool(spec.get("with_currents", False)), float(spec["i_max"]))
+                            int(spec["window"]), bool(spec.get("with_currents", False)), i_max=float(spec["i_max"]))
     raise ValueError(f"unknown network kind {kind!r} (one of {', '.join(KINDS)})")
 
 
@@ -469,12 +471,12 @@ def network_from_config(model_cfg: Any, arch: str, i_max: float, seed: int | Non
     if seed is not None:
         torch.manual_seed(seed)
     if arch == "fnn":
-        return FNN(list(model_cfg.fnn.hidden), model_cfg.fnn.activation, i_max)
+        return FNN(list(model_cfg.fnn.hidden), model_cfg.fnn.activation, i_max=i_max)
     if arch in ("rnn", "lstm"):
         a = getattr(model_cfg, arch)
         if getattr(a, "mode", "window") == "stateful":
-            return StatefulRecurrentNet(arch, a.hidden, a.layers, list(a.head), a.dropout, a.with_currents, i_max)
-        return RecurrentNet(arch, a.hidden, a.layers, list(a.head), a.dropout, a.window, a.with_currents, i_max)
+            return StatefulRecurrentNet(arch, a.hidden, a.layers, list(a.head), a.dropout, a.with_currents, i_max=i_max)
+        return RecurrentNet(arch, a.hidden, a.layers, list(a.head), a.dropout, a.window, a.with_currents, i_max=i_max)
     raise ValueError(f"unknown arch {arch!r} (one of {', '.join(KINDS)})")
 
 

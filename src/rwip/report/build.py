@@ -236,8 +236,7 @@ def build_report(cfg: RwipConfig, paths: Paths, out_dir: Path, thesis_path: Path
     inputs = Inputs(paths.read_root)
     sets = list(cfg.sampling.sets)
     jobs = list(cfg.train.jobs)
-    r = cfg.evaluate.roles
-    roles = {r.nominal_nn: "nominal_nn", r.rnn_nn: "rnn_nn", r.robust_nn: "robust_nn"}
+    roles = cfg.evaluate.roles.by_policy()
 
     def guarded(key: str, fn: Any, *args: Any) -> T.Built:
         """A table whose input has an unexpected format becomes a note, not a crash; a

@@ -10,7 +10,7 @@ thesis's counts too, so the two can be read against each other.
 
 Input formats (written by the upstream stages):
 
-* ``data/identify/table_4_1.json`` — records of :func:`rwip.rig.identification.table_4_1`;
+* ``data/identify/table_4_1.json`` — records of :func:`rwip.sysid.tables.table_4_1`;
 * ``reports/evaluate/tables/table_4_{2,3,4}.json`` — ``{..., "rows": [...]}`` with the
   columns of :data:`rwip.evaluation.summary.TABLE_COLUMNS`;
 * ``reports/evaluate/metrics.json`` — ``{"policies": {policy: {set: group_stats}}}``
@@ -32,9 +32,9 @@ from typing import Any, Iterable, Mapping
 import pandas as pd
 
 from rwip.evaluation.figures import SET_TITLES
-from rwip.evaluation.policies import BUILTIN
 from rwip.evaluation.stats import wilson_interval
 from rwip.paths import Paths
+from rwip.policies.builtin import BUILTIN
 from rwip.report.inputs import Inputs
 from rwip.report.published import Published
 from rwip.report.render import Table

@@ -27,9 +27,8 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from rwip.config.rig import SensorsSection
-
-#: Encoder order in :attr:`Measurement.encoders`.
-ENCODER_NAMES: tuple[str, ...] = ("theta1", "theta2", "phi1", "phi2")
+# Encoder order in :attr:`Measurement.encoders`: the episode log's (its ``enc_*`` columns).
+from rwip.data.episodes import ENCODER_NAMES
 
 
 @dataclass(frozen=True)

@@ -28,13 +28,14 @@ from rwip import thesis
 from rwip.config.schema import RwipConfig, SuccessCriterion
 from rwip.criteria import is_success, window_length
 from rwip.criteria import trajectory_cost
+from rwip.data.episodes import EpisodeLog, read_episode
 from rwip.errors import ConfigError
 from rwip.paths import Paths
 from rwip.plant.params import PlantParams
-from rwip.plant.plant import Plant
-from rwip.policies.base import Policy, ZeroPolicy, lqr_policy
+from rwip.policies.base import Policy
+from rwip.policies.builtin import STANDALONE, BuiltinPolicies
 from rwip.rig.base import StateEstimator
-from rwip.rig.episode import FINAL_REASONS, EpisodeLog, read_episode, run_episode
+from rwip.rig.episode import FINAL_REASONS, run_episode
 from rwip.rig.safety import SafeRig
 
 log = logging.getLogger(__name__)
@@ -46,7 +47,7 @@ THESIS_ROLES = ("nominal_nn", "robust_nn")
 
 def thesis_roles(cfg: RwipConfig) -> dict[str, str]:
     """Policy name -> thesis role (``nominal_nn``, ``robust_nn``), from ``evaluate.roles``."""
-    return {cfg.evaluate.roles.nominal_nn: "nominal_nn", cfg.evaluate.roles.robust_nn: "robust_nn"}
+    return cfg.evaluate.roles.by_policy(THESIS_ROLES)
 
 
 def initial_positions(n: int, theta_max: float, seed: int) -> np.ndarray:
@@ -88,19 +89,20 @@ def build_policy(name: str, cfg: RwipConfig, paths: Paths, nominal: PlantParams)
     """The policy called ``name`` and a fingerprint of what defines it.
 
     ``free`` (zero current) and ``lqr`` (discrete LQR on the nominal plant with
-    ``ocp.Q``, ``ocp.R``, ``ocp.dt``) are built in; any other name is a trained model
-    folder ``models/<name>`` loaded with :func:`rwip.policies.load_policy`.
+    ``ocp.Q``, ``ocp.R``, ``ocp.dt``, saturated at ``rig.safety.i_max``) are built in
+    (:mod:`rwip.policies.builtin`); any other name is a trained model folder
+    ``models/<name>`` loaded with :func:`rwip.policies.load_policy`.
 
     Raises
     ------
     ConfigError
         Naming ``rig.trials.policies`` when the model folder does not exist.
     """
-    if name == "free":
-        return ZeroPolicy(), "free"
-    if name == "lqr":
-        pol = lqr_policy(Plant(nominal), cfg.ocp.Q, cfg.ocp.R, cfg.ocp.dt, cfg.rig.safety.i_max)
-        return pol, "lqr:" + hashlib.sha256(pol.gain.tobytes()).hexdigest()[:16]
+    if name in STANDALONE:
+        pol = BuiltinPolicies(cfg.rig.safety.i_max, cfg.ocp.Q, cfg.ocp.R, cfg.ocp.dt, nominal=nominal).build(name)
+        if name == "lqr":
+            return pol, "lqr:" + hashlib.sha256(pol.gain.tobytes()).hexdigest()[:16]
+        return pol, name
     folder = paths.model(name)
     if not folder.is_dir():
         raise ConfigError(

@@ -16,9 +16,10 @@ from typing import Any
 import numpy as np
 import yaml
 
-from rwip.rig.episode import DataFileError, read_episode
-from rwip.rig.identification import FREE_RECORDS, SPIN_RECORDS, identify, plot_fig_4_2, table_4_1
+from rwip.data.episodes import DataFileError, read_episode
 from rwip.stages._app import StageContext, launch, write_json
+from rwip.sysid.fit import FREE_RECORDS, SPIN_RECORDS, identify
+from rwip.sysid.tables import plot_fig_4_2, table_4_1
 
 STAGE = "identify"
 

@@ -3,7 +3,7 @@
 ``python -m rwip.stages.sysid_record --config-dir . --config-name params`` (DVC) or
 ``python -m rwip.stages.sysid_record [rig=daq] [overrides]`` by hand. Writes
 ``data/sysid_record/{free_theta1,free_theta2,spindown_w1,spindown_w2}.parquet``
-(:mod:`rwip.rig.episode` logs), ``records.json`` and ``metrics.json``. A killed run
+(:mod:`rwip.data.episodes` logs), ``records.json`` and ``metrics.json``. A killed run
 resumes: finished records with the same configuration fingerprint are kept.
 """
 
@@ -13,11 +13,12 @@ from typing import Any
 
 import numpy as np
 
-from rwip.rig.identification import FREE_RECORDS, SPIN_RECORDS, record_all
+from rwip.rig.recording import record_all
 from rwip.rig.session import rig_session
 from rwip.rig.twin import DigitalTwin
 from rwip.staging import adopt, publish
 from rwip.stages._app import StageContext, launch, write_json
+from rwip.sysid.fit import FREE_RECORDS, SPIN_RECORDS
 from rwip.tracking import params_hash
 
 STAGE = "sysid_record"

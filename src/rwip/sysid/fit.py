@@ -1,13 +1,8 @@
-"""System identification (thesis §4.1): records on a rig, fits, Table 4.1, Fig 4-2.
+"""System identification (thesis §4.1): plant parameters from the recorded episodes.
 
-Records (on any :class:`~rwip.rig.base.Rig`, through the safety layer):
-
-* **free responses** — the pendulum released at rest from ``sysid.displacement`` on
-  one axis, zero current, ``sysid.duration`` s; one record per axis;
-* **spin-downs** — a current pulse ``sysid.pulse_current`` A for ``sysid.pulse_time`` s
-  on one wheel, then zero current for the rest of ``sysid.spindown_time`` s.
-
-Fits:
+Numerics only: the records are :class:`~rwip.data.episodes.EpisodeLog` s (taken on a
+rig by the ``sysid_record`` stage, read from their files by the ``identify`` stage);
+this package never imports the rig layer.
 
 * k1, k2, b1, b2 by nonlinear least squares of the *simulated* free responses against
   the recorded link-encoder angles (Fig 4-2), both records at once. The simulation is
@@ -21,31 +16,20 @@ Fits:
   ``I_n = I_w + I_rotor`` (the rotor turns with the wheel; docs/errata.md E1).
 
 Gyro signals are not used: the encoders are exact up to quantisation, the gyros
-carry noise and bias.
+carry noise and bias. Table 4.1 and Fig 4-2 are :mod:`rwip.sysid.tables`.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import logging
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Any
 
 import numpy as np
-import pandas as pd
 import scipy.optimize
 
+from rwip.data.episodes import EpisodeLog
 from rwip.plant.params import PARAM_NAMES, PlantParams
 from rwip.plant.plant import Plant
-from rwip.policies.base import Policy, ZeroPolicy
-from rwip import thesis
-from rwip.rig.base import StateEstimator
-from rwip.config.rig import SysidSection
-from rwip.rig.episode import EpisodeLog, read_episode, run_episode
-from rwip.rig.safety import SafeRig
-
-log = logging.getLogger(__name__)
 
 #: Record names written by ``sysid_record`` (file ``<name>.parquet``).
 FREE_RECORDS = ("free_theta1", "free_theta2")
@@ -55,100 +39,9 @@ SPIN_RECORDS = ("spindown_w1", "spindown_w2")
 #: delay of up to 5 control periods (the twin's is 1) and the drive's current decay.
 SPIN_SKIP_TICKS = 5
 
-_TABLE_ROWS: tuple[tuple[str, str, str, str], ...] = (
-    # key, symbol, unit, description
-    ("m_p", "m_p", "kg", "Mass of the whole pendulum"),
-    ("l_p", "l_p", "m", "Centre of mass along z"),
-    ("k1", "k_1", "N m/rad", "Rotational spring constant on theta1"),
-    ("k2", "k_2", "N m/rad", "Rotational spring constant on theta2"),
-    ("b1", "b_1", "N m s/rad", "Friction coefficient on theta1"),
-    ("b2", "b_2", "N m s/rad", "Friction coefficient on theta2"),
-    ("b_w1", "b_w1", "N m s/rad", "Friction coefficient of reaction wheel 1"),
-    ("b_w2", "b_w2", "N m s/rad", "Friction coefficient of reaction wheel 2"),
-    ("K", "K", "N m/A", "Motor torque constant"),
-    ("I_p", "I_p", "kg m^2", "Moment of inertia of the pendulum (x, y)"),
-    ("I_w", "I_1 = I_2", "kg m^2", "Spin inertia of the reaction wheels"),
-    ("theta1_0", "theta1_0", "rad", "Spring rest offset on theta1 (nuisance)"),
-    ("theta2_0", "theta2_0", "rad", "Spring rest offset on theta2 (nuisance)"),
-)
-
 _FREE_KEYS = ("k1", "k2", "b1", "b2", "theta1_0", "theta2_0")
 
 
-# ------------------------------------------------------------------ recording
-class CurrentPulse(Policy):
-    """Open-loop schedule: ``current`` A on one wheel for ``ticks`` ticks, then zero.
-
-    Parameters
-    ----------
-    wheel : int
-        0 or 1.
-    current : float
-        A.
-    ticks : int
-        Length of the pulse in control periods.
-    """
-
-    name = "pulse"
-
-    def __init__(self, wheel: int, current: float, ticks: int) -> None:
-        self.wheel, self.current, self.ticks = wheel, current, ticks
-
-    def reset(self, batch: int) -> None:
-        super().reset(batch)
-        self.k = 0
-
-    def act(self, x: np.ndarray) -> np.ndarray:
-        u = np.zeros((np.atleast_2d(x).shape[0], 2))
-        if self.k < self.ticks:
-            u[:, self.wheel] = self.current
-        self.k += 1
-        return u
-
-
-def record_all(
-    rig: SafeRig, estimator: StateEstimator, sysid: SysidSection, folder: Path, meta: dict[str, Any] | None = None,
-    prompt: bool = False,
-) -> dict[str, EpisodeLog]:
-    """Record the free responses and spin-downs into ``folder/<name>.parquet``.
-
-    Records whose file already holds a finished run with the same ``meta`` fingerprint
-    are kept (a killed stage resumes). Returns every record by name.
-    """
-    meta = dict(meta or {})
-    period = rig.period
-    plans: list[tuple[str, np.ndarray | None, Policy, int, str]] = []
-    for axis, name in enumerate(FREE_RECORDS):
-        theta = np.zeros(2)
-        theta[axis] = sysid.displacement
-        plans.append((name, theta, ZeroPolicy(), int(round(sysid.duration / period)),
-                      f"Hold the pendulum at theta{axis + 1} = {sysid.displacement:.2f} rad "
-                      f"(other axis 0), press Enter and release it."))
-    for wheel, name in enumerate(SPIN_RECORDS):
-        pulse = CurrentPulse(wheel, sysid.pulse_current, int(round(sysid.pulse_time / period)))
-        # Spin-downs start with the pendulum resting wherever its springs hold it (None).
-        plans.append((name, None, pulse, int(round(sysid.spindown_time / period)),
-                      f"Let the pendulum rest upright; wheel {wheel + 1} gets a {sysid.pulse_current} A pulse. Press Enter."))
-    out: dict[str, EpisodeLog] = {}
-    for name, theta, policy, n, message in plans:
-        path = Path(folder) / f"{name}.parquet"
-        run_meta = {**meta, "record": name, "theta_start": None if theta is None else theta.tolist()}
-        if path.exists():
-            old = read_episode(path)
-            # Only a complete record is worth keeping: a stopped one cannot be fitted.
-            if old.completed and old.meta.get("fingerprint") == run_meta.get("fingerprint"):
-                log.info("keeping finished record %s", path)
-                out[name] = old
-                continue
-        rig.place(theta, 0, message if prompt else "")
-        ep = run_episode(rig, estimator, policy, n, run_meta, path)
-        if not ep.completed:
-            raise RuntimeError(f"record {name} stopped: {ep.reason} {ep.meta.get('detail', '')} (log in {path})")
-        out[name] = ep
-    return out
-
-
-# --------------------------------------------------------------------- fitting
 @dataclass
 class FreeFit:
     """Result of the free-response fit.
@@ -415,70 +308,7 @@ def identify(records: dict[str, EpisodeLog], base: PlantParams, min_speed: float
     return Identification(dataclasses.replace(base, **values), free, spins)
 
 
-# ---------------------------------------------------------------- Table 4.1, Fig 4-2
-def table_4_1(ident: Identification, truth: dict[str, float] | None = None) -> pd.DataFrame:
-    """Table 4.1: parameter, symbol, unit, identified value, twin truth, thesis value.
-
-    ``identified`` holds the fitted value where one was fitted and otherwise the
-    value used (``source`` says which: ``fit`` or ``CAD``); ``truth`` the twin's true
-    value where the records came from the twin (NaN on the real rig); ``thesis`` the
-    thesis's Table 4.1 (``src/rwip/report/thesis_values.yaml``, :mod:`rwip.thesis`).
-    """
-    fitted = ident.identified()
-    stderr = {**ident.free.stderr, **{f"b_w{s.wheel + 1}": s.b_w_stderr for s in ident.spindown}}
-    p = ident.params
-    published = thesis.table_4_1()
-    rows = []
-    for key, symbol, unit, desc in _TABLE_ROWS:
-        if key in fitted:
-            value, source = fitted[key], "fit"
-        elif key == "I_p":
-            value, source = p.inertia[0, 0], "CAD"
-        else:
-            value, source = float(getattr(p, key)), "CAD"
-        t = np.nan
-        if truth:
-            t = truth.get("I_xx" if key == "I_p" else key, np.nan)
-        rows.append({
-            "parameter": desc, "key": key, "symbol": symbol, "unit": unit, "identified": value,
-            "stderr": stderr.get(key, np.nan), "truth": t, "thesis": published.get(key, np.nan),
-            "rel_error_vs_truth": (value - t) / t if truth and np.isfinite(t) and t != 0 else np.nan,
-            "source": source,
-        })
-    return pd.DataFrame(rows)
-
-
-def plot_fig_4_2(ident: Identification, path: Path) -> Path:
-    """Fig 4-2: recorded (blue dashed) vs simulated (red) free responses, and the
-    spin-downs with their exponential fits. Written as PNG."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fr = ident.free
-    fig, axes = plt.subplots(2, 2, figsize=(11, 7), constrained_layout=True)
-    for r in range(fr.measured.shape[0]):
-        ax = axes[0, r]
-        for j, name in enumerate(("θ1", "θ2")):
-            ax.plot(fr.t, fr.measured[r, :, j], "--", color="tab:blue" if j == 0 else "tab:cyan", label=f"{name} recorded")
-            ax.plot(fr.t, fr.simulated[r, :, j], "-", color="tab:red" if j == 0 else "tab:orange", lw=1, label=f"{name} simulated")
-        ax.set(title=f"free response, released on θ{r + 1}", xlabel="t [s]", ylabel="angle [rad]")
-        ax.legend(fontsize=8)
-    for s in ident.spindown:
-        ax = axes[1, s.wheel]
-        ax.plot(s.t, s.omega, "--", color="tab:blue", label="recorded")
-        ax.plot(s.t, s.omega_fit, "-", color="tab:red", lw=1, label=f"fit: b_w = {s.b_w:.3g} N m s/rad")
-        ax.set(title=f"wheel {s.wheel + 1} spin-down (eq 4.2)", xlabel="t after pulse [s]", ylabel="φ̇ [rad/s]")
-        ax.legend(fontsize=8)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
-
-
 __all__ = [
-    "CurrentPulse", "record_all", "FreeFit", "fit_free_response", "SpindownFit", "fit_spindown",
-    "Identification", "identify", "table_4_1", "plot_fig_4_2", "FREE_RECORDS", "SPIN_RECORDS",
+    "FreeFit", "fit_free_response", "SpindownFit", "fit_spindown", "Identification", "identify",
+    "FREE_RECORDS", "SPIN_RECORDS", "SPIN_SKIP_TICKS",
 ]
