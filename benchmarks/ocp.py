@@ -54,6 +54,15 @@ def _warm(problem, settings) -> None:
     cached_solver(problem, **settings)
 
 
+def ipopt_candidate(problem, ocp, **change):
+    """A Gauss–Newton IPOPT candidate: ``ocp``'s settings but without the exact-Hessian
+    fallback (each candidate's own iterations and failures are measured), ``change`` applied."""
+    kwargs = dict(hessian="gauss-newton", compile=ocp.compile, tol=ocp.tol, max_iter=ocp.max_iter,
+                  max_cpu_time=ocp.max_cpu_time, guess=ocp.guess, fallback="none")
+    kwargs.update(change)
+    return IpoptSolver(problem, **kwargs)
+
+
 def run_solver(solver, samples, after=None):
     """Solve each sample; per-solve wall, CPU, iterations, success, cost. ``after(result)``
     is called after each solve (e.g. to read the solver's own statistics)."""
@@ -169,10 +178,10 @@ def main() -> None:
         ]
 
     variants = {
-        "ipopt_gn_uncompiled": lambda: IpoptSolver(problem, compile=False),
-        "ipopt_gn_monotone": lambda: IpoptSolver(problem, options={"mu_strategy": "monotone", "mu_init": 1e-3,
-                                                                   "mu_oracle": "quality-function"}),
-        "ipopt_gn_zero_guess": lambda: IpoptSolver(problem, guess="zero"),
+        "ipopt_gn_uncompiled": lambda: ipopt_candidate(problem, cfg.ocp, compile=False),
+        "ipopt_gn_monotone": lambda: ipopt_candidate(
+            problem, cfg.ocp, options={"mu_strategy": "monotone", "mu_init": 1e-3, "mu_oracle": "quality-function"}),
+        "ipopt_gn_zero_guess": lambda: ipopt_candidate(problem, cfg.ocp, guess="zero"),
         "ipopt_exact": lambda: build_solver(problem, cfg.ocp, solver="ipopt_exact"),
     }
     if "sqp_hpipm" in args.candidates:

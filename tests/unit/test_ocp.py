@@ -4,6 +4,8 @@ consistency with the plant's own RK4) and clear configuration errors."""
 from __future__ import annotations
 
 import dataclasses
+import inspect
+import typing
 
 import casadi as ca
 import numpy as np
@@ -13,6 +15,7 @@ from rwip.config import compose
 from rwip.criteria import trajectory_cost
 from rwip.errors import ConfigError
 from rwip.ocp import OcpProblem, build_solver
+from rwip.ocp.problem import WindowBox
 from rwip.ocp.solver import SOLVERS, IpoptSolver
 from rwip.plant import Plant, PlantParams
 
@@ -41,6 +44,14 @@ def solver(problem, cfg):
 @pytest.fixture(scope="module")
 def nominal(cfg):
     return cfg.plant.params.to_params()
+
+
+def _gauss_newton(problem, ocp, **change):
+    """IpoptSolver with the Gauss-Newton Hessian and the settings of ``ocp``, ``change`` applied."""
+    kwargs = dict(hessian="gauss-newton", compile=ocp.compile, tol=ocp.tol, max_iter=ocp.max_iter,
+                  max_cpu_time=ocp.max_cpu_time, guess=ocp.guess, fallback=ocp.fallback)
+    kwargs.update(change)
+    return IpoptSolver(problem, **kwargs)
 
 
 def test_problem_from_config_is_the_thesis_ocp():
@@ -112,12 +123,12 @@ def test_the_window_box_expert_settles_where_the_terminal_weight_alone_is_too_sl
     assert max(costs) < 1.1  # the cost is the same function; bounds cost a little more
 
 
-def test_optimum_agrees_with_a_second_transcription(problem, nominal):
+def test_optimum_agrees_with_a_second_transcription(problem, cfg, nominal):
     # Fast path: interleaved multiple shooting, Gauss-Newton Hessian, compiled C, LQR
     # guess. Second: CasADi Opti (x0 a decision variable with an equality), exact
     # Hessian, CasADi VM, zero guess. Same optimum to 1e-6 relative cost.
-    fast = build_solver(problem, None, tol=1e-8)
-    naive = build_solver(problem, None, solver="opti_naive", tol=1e-8)
+    fast = build_solver(problem, cfg.ocp, tol=1e-8)
+    naive = build_solver(problem, cfg.ocp, solver="opti_naive", tol=1e-8)
     for x0 in X0S:
         a, b = fast.solve(x0, nominal), naive.solve(x0, nominal)
         assert a.success and b.success, (a.status, b.status)
@@ -174,10 +185,10 @@ def test_the_terminal_weight_removes_the_end_arcs_of_the_finite_horizon_feedback
     assert stabilising.max() < 1e-2  # no end arcs: the stationary law throughout
 
 
-def test_tiny_initial_state_cost_is_the_finite_horizon_lqr_cost(problem, nominal):
+def test_tiny_initial_state_cost_is_the_finite_horizon_lqr_cost(problem, cfg, nominal):
     x0 = 1e-4 * np.array([1.0, -1.0, 2.0, 1.0, 50.0, -50.0])
     # The cost is ~1e-4 here: scale the objective up so tol acts on it as on the thesis's.
-    res = IpoptSolver(problem, tol=1e-10, obj_scale=1e3).solve(x0, nominal)
+    res = _gauss_newton(problem, cfg.ocp, tol=1e-10, obj_scale=1e3, fallback="none").solve(x0, nominal)
     assert res.success
     assert np.abs(res.u).max() < 0.5 * problem.u_max  # bounds inactive: a linear problem
     lqr = _finite_horizon_lqr_value(problem, nominal, x0)
@@ -228,21 +239,21 @@ def test_plant_parameters_are_solver_parameters(solver, nominal):
     assert a.success and b.success and b.cost > a.cost * 1.01
 
 
-def test_failed_solve_is_returned_not_raised(problem, nominal):
-    res = build_solver(problem, None, max_iter=2, fallback="none").solve(X0S[0], nominal)
+def test_failed_solve_is_returned_not_raised(problem, cfg, nominal):
+    res = build_solver(problem, cfg.ocp, max_iter=2, fallback="none").solve(X0S[0], nominal)
     assert not res.success and res.status == "Maximum_Iterations_Exceeded" and res.iterations == 2
     assert res.x.shape == (problem.n_steps + 1, 6) and np.isfinite(res.cost) and not res.fallback
 
 
-def test_exact_hessian_fallback_finishes_an_unconverged_gauss_newton_solve(solver, problem, nominal):
+def test_exact_hessian_fallback_finishes_an_unconverged_gauss_newton_solve(solver, problem, cfg, nominal):
     # Stop Gauss-Newton after 3 iterations: the structured exact Hessian must take over
     # from that iterate and reach the same optimum.
-    cut = IpoptSolver(problem, fallback="exact", gn_max_iter=3)
+    cut = _gauss_newton(problem, cfg.ocp, fallback="exact", gn_max_iter=3)
     ref = solver.solve(X0S[1], nominal)
     res = cut.solve(X0S[1], nominal)
     assert res.fallback and res.success and res.iterations > 3
     assert res.cost == pytest.approx(ref.cost, rel=1e-6)
-    exact = build_solver(problem, None, solver="ipopt_exact").solve(X0S[1], nominal)
+    exact = build_solver(problem, cfg.ocp, solver="ipopt_exact").solve(X0S[1], nominal)
     assert exact.success and exact.cost == pytest.approx(ref.cost, rel=1e-6)
 
 
@@ -275,20 +286,71 @@ def test_bad_configuration_names_the_key(overrides, key):
     assert "\n" not in msg and key in msg
 
 
-def test_problem_and_builder_errors_name_the_key():
+def test_problem_and_builder_errors_name_the_key(cfg):
     with pytest.raises(ConfigError, match="ocp.horizon"):
-        OcpProblem(horizon=1.005, dt=0.01)
+        OcpProblem.from_config(cfg.ocp, horizon=1.005)
+    short = OcpProblem.from_config(cfg.ocp, horizon=0.1)
     with pytest.raises(ConfigError, match="ocp.solver"):
-        build_solver(OcpProblem(horizon=0.1), None, solver="fatropp")
+        build_solver(short, cfg.ocp, solver="fatropp")
     with pytest.raises(ConfigError, match="ocp.guess"):
-        build_solver(OcpProblem(horizon=0.1), None, guess="random")
+        build_solver(short, cfg.ocp, guess="random")
+    # Without the ocp section every setting must be given: the library has no defaults.
+    with pytest.raises(TypeError, match="fallback"):
+        build_solver(short, None, **{k: getattr(cfg.ocp, k) for k in ("solver", "tol", "max_iter", "max_cpu_time",
+                                                                      "compile", "guess")})
+
+
+def test_no_code_default_shadows_the_ocp_configuration():
+    """conf/ocp is the only place an OCP setting's default lives: a keyword of the
+    problem, the window box, a solver or the builder that is an ``ocp`` key has no
+    default, or exactly the composed default configuration's value."""
+    from rwip.ocp.base import OcpSolver
+    from rwip.ocp.naive import OptiNaiveSolver
+    from rwip.ocp.solver import SqpHpipmSolver
+
+    ocp = compose([]).ocp
+    keys = set(type(ocp).model_fields)
+    alias = {"substeps": "rk4_substeps", "tighten": "window_tighten"}
+    checked = []
+    for f in (OcpProblem, WindowBox, OcpSolver, IpoptSolver, SqpHpipmSolver, OptiNaiveSolver, build_solver):
+        for name, par in inspect.signature(f).parameters.items():
+            key = alias.get(name, name)
+            if key in keys:
+                checked.append((f.__name__, name))
+                assert par.default is par.empty or par.default == getattr(ocp, key), (f.__name__, name, par.default)
+    assert len(checked) >= 25, checked
+    assert inspect.signature(build_solver).parameters["ocp"].default is inspect.Parameter.empty
+
+
+def test_the_selectable_solvers_are_the_configurations():
+    from rwip.config.schema import OcpSection
+
+    assert set(SOLVERS) == set(typing.get_args(OcpSection.model_fields["solver"].annotation))
+
+
+def test_the_compiled_librarys_recipe_covers_the_code_that_writes_it(problem, monkeypatch):
+    """Every function that goes into a compiled library is defined in a module whose
+    source is part of the library's recipe, so that an edit to it gives fresh C."""
+    from rwip.ocp import compiled, transcription
+    from rwip.ocp.solver import SqpHpipmSolver
+    from rwip.plant import model
+
+    for f in (transcription.stage_functions, transcription.build_nlp, transcription.structured_jacobian,
+              transcription.structured_exact_hessian, transcription.gn_hessian, compiled.nlpsol, IpoptSolver,
+              SqpHpipmSolver, model.rk4_function):  # Plant.casadi_rk4 is model.rk4_function
+        assert f.__module__ in compiled.RECIPE_MODULES, f
+    key = compiled._recipe_key(problem, "gn", ("-O3",))
+    assert key is not None and compiled._recipe_key(problem, "gn", ("-O3",)) == key
+    source = inspect.getsource
+    monkeypatch.setattr(inspect, "getsource", lambda m: source(m) + ("\n# edit" if m is transcription else ""))
+    assert compiled._recipe_key(problem, "gn", ("-O3",)) != key
 
 
 # ------------------------------------------------------- ocp.terminal = lqr
-def test_terminal_weight_is_the_discrete_riccati_cost_to_go(problem, nominal):
+def test_terminal_weight_is_the_discrete_riccati_cost_to_go(problem, cfg, nominal):
     from scipy.signal import cont2discrete
 
-    solver = build_solver(OcpProblem(horizon=1.0, terminal="lqr"))
+    solver = build_solver(OcpProblem.from_config(cfg.ocp, terminal="lqr"), cfg.ocp)
     pvec = nominal.perturbed(0.2, 0.85, 1.1, 0.31).to_vector()
     p = solver.terminal_weight(pvec)
     a, b = Plant().linearize(params=pvec)
@@ -300,13 +362,14 @@ def test_terminal_weight_is_the_discrete_riccati_cost_to_go(problem, nominal):
     assert np.linalg.eigvalsh(p).min() > 0
 
 
-def test_terminal_lqr_optimum_agrees_across_solvers_and_keeps_the_thesis_key(nominal):
-    pr = OcpProblem(horizon=1.0, terminal="lqr")
-    assert OcpProblem(horizon=1.0).key() == (1.0, 0.01, pr.Q, pr.R, 3.0, 300.0, 1)  # thesis shards stay valid
-    assert pr.key() != OcpProblem(horizon=1.0).key()
+def test_terminal_lqr_optimum_agrees_across_solvers_and_keeps_the_thesis_key(cfg, nominal):
+    pr = OcpProblem.from_config(cfg.ocp, terminal="lqr")
+    thesis = OcpProblem.from_config(cfg.ocp)
+    assert thesis.key() == (1.0, 0.01, pr.Q, pr.R, 3.0, 300.0, 1)  # thesis shards stay valid
+    assert pr.key() != thesis.key()
     plant = nominal.perturbed(0.2, 0.85, 1.0, 0.31)
-    solvers = [build_solver(pr), build_solver(pr, solver="ipopt_exact"), build_solver(pr, solver="opti_naive",
-                                                                                      guess="lqr")]
+    solvers = [build_solver(pr, cfg.ocp), build_solver(pr, cfg.ocp, solver="ipopt_exact"),
+               build_solver(pr, cfg.ocp, solver="opti_naive", guess="lqr")]
     pt = solvers[0].terminal_weight(plant.to_vector())
     q = np.asarray(pr.Q)
     for x0 in X0S * 0.5:
@@ -332,8 +395,9 @@ def test_terminal_lqr_expert_settles_where_the_thesis_ocp_drifts_off(nominal):
     hi = np.array([np.pi / 4] * 2 + [5.0] * 2 + [300.0] * 2)
     x0s = np.random.default_rng(2026).uniform(-hi, hi, (12, 6))
     settled = {}
+    thesis = compose(["ocp=thesis_4s"]).ocp  # the 4 s problem
     for terminal in ("none", "lqr"):
-        s = build_solver(OcpProblem(terminal=terminal))
+        s = build_solver(OcpProblem.from_config(thesis, terminal=terminal), thesis)
         settled[terminal] = np.array([bool(is_success(s.solve(x, plant).x, 0.01, crit)) for x in x0s])
     # Measured when written: 6 of 12 without, 11 of 12 with the Riccati terminal weight.
     assert settled["none"].sum() <= 8
@@ -343,10 +407,10 @@ def test_terminal_lqr_expert_settles_where_the_thesis_ocp_drifts_off(nominal):
 
 @pytest.mark.parametrize("name", [s for s in SOLVERS if s != "ipopt_gn"])
 @pytest.mark.parametrize("terminal", ["none", "lqr"])
-def test_every_selectable_solver_reaches_the_default_solvers_optimum_within_the_bounds(name, terminal, nominal):
-    pr = OcpProblem(horizon=1.0, terminal=terminal)
-    ref = build_solver(pr, None, tol=1e-8)
-    other = build_solver(pr, None, solver=name, tol=1e-8, **({"guess": "lqr"} if name == "opti_naive" else {}))
+def test_every_selectable_solver_reaches_the_default_solvers_optimum_within_the_bounds(name, terminal, cfg, nominal):
+    pr = OcpProblem.from_config(cfg.ocp, terminal=terminal)
+    ref = build_solver(pr, cfg.ocp, tol=1e-8)
+    other = build_solver(pr, cfg.ocp, solver=name, tol=1e-8, **({"guess": "lqr"} if name == "opti_naive" else {}))
     for plant in (nominal, nominal.perturbed(0.3, 0.8, 1.2, 0.31)):
         for x0 in X0S:
             a, b = ref.solve(x0, plant), other.solve(x0, plant)

@@ -209,7 +209,7 @@ def test_ceiling_shards_resume_to_the_same_verdicts(nominal, tmp_path):
 
 
 def test_window_box_bounds_exactly_the_criterion_samples():
-    problem = OcpProblem(horizon=1.0, dt=0.01)
+    problem = OcpProblem.from_config(_cfg().ocp, horizon=1.0)
     lo, hi = problem.window_box(WindowBox(0.5, 0.035, 0.1, tighten=0.9))
     # x_1..x_100; the window is t >= 0.5 s: samples 50..100, i.e. rows 49..99.
     assert np.isinf(hi[48, 0]) and hi[49, 0] == pytest.approx(0.9 * 0.035)

@@ -5,9 +5,10 @@
 >>> res = solver.solve(x0, params)                    # doctest: +SKIP
 """
 
+from rwip.ocp.base import OcpResult, OcpSolver
 from rwip.ocp.guess import lqr_rollout_guess
 from rwip.ocp.problem import OcpProblem
-from rwip.ocp.solver import SOLVERS, OcpResult, OcpSolver, build_solver, cached_solver
+from rwip.ocp.solver import SOLVERS, build_solver, cached_solver
 
 __all__ = [
     "OcpProblem", "OcpResult", "OcpSolver", "build_solver", "cached_solver", "SOLVERS",

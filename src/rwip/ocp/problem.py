@@ -61,15 +61,16 @@ class WindowBox:
         Bound on |θ̇1|, |θ̇2|, rad/s.
     tighten : float
         Factor (≤ 1) on both bounds, so that the solver's tolerances leave the
-        returned trajectory strictly inside the criterion.
+        returned trajectory strictly inside the criterion (``ocp.window_tighten``,
+        ``robustness.ceiling.tighten``).
     key : str
-        Configuration section named in errors.
+        Configuration section named in errors (a label, not a setting).
     """
 
     window: float
     theta_max: float
     thetadot_max: float
-    tighten: float = 1.0
+    tighten: float
     key: str = "window_box"
 
     def __post_init__(self) -> None:
@@ -83,6 +84,9 @@ class WindowBox:
 @dataclass(frozen=True)
 class OcpProblem:
     """The OCP: horizon, grid, weights and bounds.
+
+    Every field is required: the values live in ``conf/ocp`` (build with
+    :meth:`from_config`, changing fields by keyword where needed).
 
     Parameters
     ----------
@@ -115,14 +119,14 @@ class OcpProblem:
         N = horizon / dt.
     """
 
-    horizon: float = 4.0
-    dt: float = 0.01
-    Q: tuple[float, ...] = (5.0e4, 5.0e4, 500.0, 100.0, 1.0e-2, 1.0e-2)
-    R: tuple[float, ...] = (1.0e-5, 1.0e-5)
-    u_max: float = 3.0
-    phidot_max: float = 300.0
-    substeps: int = 1
-    terminal: str = "none"
+    horizon: float
+    dt: float
+    Q: tuple[float, ...]
+    R: tuple[float, ...]
+    u_max: float
+    phidot_max: float
+    substeps: int
+    terminal: str
     n_steps: int = field(init=False)
 
     def __post_init__(self) -> None:

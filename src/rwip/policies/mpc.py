@@ -66,7 +66,7 @@ class MpcPolicy(Policy):
     Parameters
     ----------
     solver : OcpSolverLike
-        Built once (``build_solver(OcpProblem(horizon=..., ...), cfg.ocp)``);
+        Built once (``build_solver(OcpProblem.from_config(cfg.ocp, horizon=...), cfg.ocp)``);
         ``solve(x0 (6,), params (N_PARAMS,), guess)`` returns a plan with ``x``
         (N + 1, 6), ``u`` (N, 2), ``success`` and ``solve_time`` (s).
     params : ndarray, (B, N_PARAMS)
