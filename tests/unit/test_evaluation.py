@@ -16,12 +16,12 @@ from rwip.plant import N_PARAMS, Plant, PlantParams
 from rwip.policies import LinearPolicy, ZeroPolicy, lqr_policy
 from rwip.policies.replay import ReplayPolicy
 
-from .test_evaluation_helpers import initial_states, perturbed_params, small_config, write_lqr_set
+from .evaluation_sets import EVAL, initial_states, perturbed_params, write_lqr_set
 
 
 @pytest.fixture(scope="module")
-def cfg():
-    return small_config()
+def cfg(small_config):
+    return small_config(EVAL)
 
 
 @pytest.fixture(scope="module")

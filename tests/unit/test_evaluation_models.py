@@ -20,7 +20,7 @@ from rwip.paths import Paths  # noqa: E402
 from rwip.plant import PlantParams  # noqa: E402
 from rwip.policies.exported import load_policy  # noqa: E402
 
-from .test_evaluation_helpers import initial_states, perturbed_params, small_config, write_lqr_set  # noqa: E402
+from .evaluation_sets import EVAL, initial_states, perturbed_params, write_lqr_set  # noqa: E402
 
 TRAIN = [
     "train.epochs=3", "train.batch_size=256", "train.device=cpu", "train.num_threads=1",
@@ -29,14 +29,14 @@ TRAIN = [
 
 
 @pytest.fixture(scope="module")
-def trained(tmp_path_factory):
+def trained(tmp_path_factory, small_config):
     """A model folder ``models/fnn_nominal`` trained on 8 LQR trajectories, and test sets."""
     from rwip.training import train_job
     from rwip.training.synthetic import lqr_rollouts, write_clean_set
 
     root = tmp_path_factory.mktemp("models")
     paths = Paths.tracked(root)
-    cfg = small_config(TRAIN)
+    cfg = small_config([*EVAL, *TRAIN])
     x, u, p = lqr_rollouts(cfg, 10, cfg.ocp.horizon, seed=3)
     write_clean_set(paths.clean("nominal", write=True), x, u, p, cfg.ocp.dt)
     train_job(cfg, "fnn_nominal", paths)
@@ -66,10 +66,10 @@ def test_exported_onnx_evaluates_as_the_model_itself(trained):
         np.testing.assert_allclose(other["cost_ratio"], eager["cost_ratio"], rtol=1e-5)
 
 
-def test_stage_evaluates_a_model_name_and_an_extra_onnx_file_alike(trained, tmp_path):
+def test_stage_evaluates_a_model_name_and_an_extra_onnx_file_alike(trained, tmp_path, small_config):
     _, paths = trained
     onnx = paths.model("fnn_nominal") / "policy.onnx"
-    cfg = small_config([*TRAIN, "evaluate.policies=[free,fnn_nominal]", f"evaluate.extra_policies=[{onnx}]"])
+    cfg = small_config([*EVAL, *TRAIN, "evaluate.policies=[free,fnn_nominal]", f"evaluate.extra_policies=[{onnx}]"])
     metrics = run_evaluation(cfg, paths, tmp_path)
     results = pd.read_parquet(tmp_path / RESULTS)
     assert set(results["policy"]) == {"free", "fnn_nominal", "fnn_nominal/policy.onnx"}

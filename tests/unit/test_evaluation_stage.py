@@ -8,7 +8,6 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from rwip.config.load import compose_dict
 from rwip.errors import ConfigError
 from rwip.evaluation.run import RESULTS, run_evaluation
 from rwip.evaluation.stats import wilson_interval
@@ -17,7 +16,7 @@ from rwip.plant import PlantParams
 from rwip.stages import evaluate as stage
 from rwip.stages._app import execute
 
-from .test_evaluation_helpers import OVERRIDES, initial_states, perturbed_params, small_config, write_lqr_set
+from .evaluation_sets import EVAL, initial_states, perturbed_params, write_lqr_set
 
 
 def _make_sets(root, cfg, rng):
@@ -30,9 +29,9 @@ def _make_sets(root, cfg, rng):
     return paths
 
 
-def test_stage_writes_results_tables_figures_and_tracks_them(tmp_path, rng, monkeypatch):
-    raw = compose_dict(OVERRIDES)
-    cfg = small_config()
+def test_stage_writes_results_tables_figures_and_tracks_them(tmp_path, rng, monkeypatch, small_config, small_params):
+    raw = small_params(EVAL)
+    cfg = small_config(EVAL)
     paths = _make_sets(tmp_path, cfg, rng)
     # MLflow puts a tracking URI's default artifact store under the working directory.
     monkeypatch.chdir(tmp_path)
@@ -85,19 +84,19 @@ def test_stage_writes_results_tables_figures_and_tracks_them(tmp_path, rng, monk
         metrics["policies"]["lqr"]["nominal"]["success_rate"])
 
 
-def test_missing_model_folder_is_one_clear_error(tmp_path, rng):
-    cfg = small_config(["evaluate.policies=[free,fnn_nominal]"])
-    paths = _make_sets(tmp_path, small_config(), rng)
+def test_missing_model_folder_is_one_clear_error(tmp_path, rng, small_config):
+    cfg = small_config([*EVAL, "evaluate.policies=[free,fnn_nominal]"])
+    paths = _make_sets(tmp_path, small_config(EVAL), rng)
     with pytest.raises(ConfigError, match=r"evaluate.policies: 'fnn_nominal'.*models/fnn_nominal"):
         run_evaluation(cfg, paths, tmp_path / "out")
 
 
-def test_unknown_set_and_missing_extra_file_name_their_keys(tmp_path, rng):
-    paths = _make_sets(tmp_path, small_config(), rng)
+def test_unknown_set_and_missing_extra_file_name_their_keys(tmp_path, rng, small_config):
+    paths = _make_sets(tmp_path, small_config(EVAL), rng)
     with pytest.raises(ConfigError, match="evaluate.sets: unknown set 'nominl'"):
-        run_evaluation(small_config(["evaluate.sets=[nominl]"]), paths, tmp_path / "out")
+        run_evaluation(small_config([*EVAL, "evaluate.sets=[nominl]"]), paths, tmp_path / "out")
     with pytest.raises(ConfigError, match="evaluate.extra_policies: .*nowhere.onnx"):
-        run_evaluation(small_config(["evaluate.extra_policies=[nowhere.onnx]"]), paths, tmp_path / "out")
+        run_evaluation(small_config([*EVAL, "evaluate.extra_policies=[nowhere.onnx]"]), paths, tmp_path / "out")
 
 
 @pytest.mark.parametrize(
@@ -109,6 +108,6 @@ def test_unknown_set_and_missing_extra_file_name_their_keys(tmp_path, rng):
         ("evaluate.response_traj=6", "evaluate.response_traj"),
     ],
 )
-def test_bad_evaluate_config_names_the_key(override, key):
+def test_bad_evaluate_config_names_the_key(override, key, small_config):
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
-        small_config([override])
+        small_config([*EVAL, override])

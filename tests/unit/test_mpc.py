@@ -122,13 +122,13 @@ def _build_solver(cfg, horizon):
     return ocp.build_solver(problem, cfg.ocp)
 
 
-def test_mpc_with_the_full_horizon_cannot_beat_the_ocp_and_stays_close():
+def test_mpc_with_the_full_horizon_cannot_beat_the_ocp_and_stays_close(small_config):
     from rwip.evaluation import RolloutSettings, evaluate_policy
     from rwip.evaluation.data import TestSet
 
-    from .test_evaluation_helpers import small_config
+    from .evaluation_sets import EVAL
 
-    cfg = small_config(["ocp.horizon=1.0", "evaluate.success.window=0.3"])
+    cfg = small_config([*EVAL, "ocp.horizon=1.0", "evaluate.success.window=0.3"])
     settings = RolloutSettings.from_config(cfg)
     solver = _build_solver(cfg, cfg.ocp.horizon)
     x0 = np.array([0.08, -0.06, 0.3, -0.2, 30.0, -20.0])
@@ -147,13 +147,13 @@ def test_mpc_with_the_full_horizon_cannot_beat_the_ocp_and_stays_close():
     assert mpc.n_failed == 0
 
 
-def test_stage_runs_mpc_on_its_first_trajectories_and_reports_its_timing(tmp_path):
+def test_stage_runs_mpc_on_its_first_trajectories_and_reports_its_timing(tmp_path, small_config):
     from rwip.evaluation.run import run_evaluation
     from rwip.paths import Paths
 
-    from .test_evaluation_helpers import initial_states, small_config, write_lqr_set
+    from .evaluation_sets import EVAL, initial_states, write_lqr_set
 
-    cfg = small_config(["evaluate.policies=[lqr,mpc]", "evaluate.sets=[nominal]", "evaluate.mpc.n_traj=2",
+    cfg = small_config([*EVAL, "evaluate.policies=[lqr,mpc]", "evaluate.sets=[nominal]", "evaluate.mpc.n_traj=2",
                         "evaluate.mpc.horizon=0.3", "evaluate.mpc.recompute_every=2"])
     _build_solver(cfg, cfg.evaluate.mpc.horizon)  # skips without the OCP solver
     paths = Paths.tracked(tmp_path)

@@ -18,7 +18,6 @@ import pandas as pd
 import pytest
 import yaml
 
-from rwip.config.load import compose, compose_dict
 from rwip.data.filtering import apply_rules
 from rwip.evaluation import figures as eval_figures
 from rwip.evaluation.run import _finite, _write_table
@@ -36,7 +35,6 @@ from rwip.thesis import THESIS_VALUES
 from rwip.stages import report as stage
 from rwip.stages._app import execute, write_json
 
-OVERRIDES = ["scale=quick", "plant.source=config"]
 THESIS_TABLES = ("4.1", "4.2", "4.3", "4.4", "4.5", "4.6")
 
 
@@ -143,7 +141,7 @@ def _rig(paths: Paths, cfg) -> None:
     write_json(out / "metrics.json", {"n_trials": len(results), "wall_time_s": 20.0})
 
 
-def _robustness(paths: Paths) -> None:
+def _robustness(paths: Paths, small_config) -> None:
     """``data/ceiling`` and ``reports/robustness``: the real stages' library calls at a tiny
     size, with the LQRs standing in for the networks' roles."""
     from rwip.data.shards import ShardStore
@@ -152,7 +150,7 @@ def _robustness(paths: Paths) -> None:
     from rwip.evaluation.protocols import all_groups
     from rwip.evaluation.robustness import RobustnessInputs, run_robustness
 
-    cfg = compose([*OVERRIDES, "robustness.random.n=6", "robustness.map.n=2", "robustness.ceiling.random_n=2",
+    cfg = small_config(["robustness.random.n=6", "robustness.map.n=2", "robustness.ceiling.random_n=2",
                    "robustness.ceiling.map_n=1", "robustness.map.mass_frac=[0.0,0.3]",
                    "robustness.map.spring_scale=[1.0,0.7]", "evaluate.policies=[free,lqr,lqr_true]",
                    "evaluate.roles.nominal_nn=lqr", "evaluate.roles.robust_nn=lqr_true"])
@@ -167,17 +165,17 @@ def _robustness(paths: Paths) -> None:
 
 
 @pytest.fixture(scope="module")
-def project(tmp_path_factory):
+def project(tmp_path_factory, small_config):
     """A project root with every upstream output of a quick run (synthetic)."""
     root = tmp_path_factory.mktemp("report_project")
-    cfg = compose(OVERRIDES)
+    cfg = small_config()
     paths = Paths.tracked(root)
     rng = np.random.default_rng(3)
     _identify(paths, cfg)
     _data(paths, cfg, rng)
     results = _evaluate(paths, cfg, rng)
     _rig(paths, cfg)
-    _robustness(paths)
+    _robustness(paths, small_config)
     return root, cfg, results
 
 
@@ -310,10 +308,10 @@ def test_missing_upstream_outputs_become_notes(project, tmp_path):
     assert empty.markdown.read_text().count("is not available") >= 6
 
 
-def test_stage_writes_report_metrics_and_logs_to_mlflow(project, tmp_path, monkeypatch):
+def test_stage_writes_report_metrics_and_logs_to_mlflow(project, tmp_path, monkeypatch, small_params):
     root, _, _ = project
     paths = _copy(root, tmp_path)
-    raw = compose_dict(OVERRIDES)
+    raw = small_params()
     monkeypatch.chdir(tmp_path)  # MLflow's default artifact store is under the working directory
     metrics = execute("report", stage.run, raw, paths, metrics_dir=lambda ctx: ctx.paths.report(write=True))
     out = paths.report()

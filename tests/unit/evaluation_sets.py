@@ -1,4 +1,4 @@
-"""Helpers (no tests) for the evaluation tests: test sets built through the Plant and LQR.
+"""Test sets for the evaluation tests, built through the Plant and LQR (no tests here).
 
 The filter stage's real test sets hold OCP optima; here the "reference" trajectories
 are closed-loop rollouts of the nominal LQR (per-row plants), written in exactly the
@@ -13,7 +13,6 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from rwip.config import compose
 from rwip.criteria import trajectory_cost
 from rwip.data.trajectories import X0_COLUMNS, params_columns, steps_frame, write_parquet
 from rwip.evaluation.data import TEST_META, TEST_STEPS
@@ -21,19 +20,15 @@ from rwip.evaluation.rollout import RolloutSettings, rollout
 from rwip.plant import Plant, PlantParams
 from rwip.policies import lqr_policy
 
-#: A shrunk real configuration: 1.5 s horizon, small test sets, no trained models.
-OVERRIDES = [
-    "plant.source=config",
+#: On top of the shared shrunk configuration (tests/conftest.py): a 1.5 s horizon, small
+#: test sets, no trained models.
+EVAL = [
     "ocp.horizon=1.5",
     "evaluate.n_test=6",
     "evaluate.table_n=4",
     "evaluate.policies=[free,lqr,ocp_replay]",
     "evaluate.mpc.n_traj=0",
 ]
-
-
-def small_config(extra: list[str] = ()):
-    return compose([*OVERRIDES, *extra])
 
 
 def initial_states(rng: np.random.Generator, n: int, scale: float = 1.0) -> np.ndarray:
