@@ -27,6 +27,7 @@ Usage: ``python benchmarks/training.py [--n-traj 4800]`` (updates reports/benchm
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import time
 
@@ -67,8 +68,11 @@ def loop_rate(cfg, arch: str, train: WindowSet | SequenceSet, val: WindowSet | S
     for _ in range(repeats):
         net = network_from_config(cfg.model, arch, cfg.plant.i_max, seed=0)
         net.set_scaling(*train.feature_stats())
-        res = fit(net, train, val, FitSettings(lr=cfg.train.lr, epochs=1, batch_size=batch, chunk=chunk,
-                                               progress=False))
+        # One epoch of the configured loop at this batch and chunk, selected by validation loss: no
+        # closed-loop checks in the timing.
+        settings = dataclasses.replace(FitSettings.from_config(cfg, arch), epochs=1, batch_size=batch, chunk=chunk,
+                                       select="val_loss", patience=0, progress=False)
+        res = fit(net, train, val, settings)
         rates.append(res.samples_per_s)
     return max(rates)
 

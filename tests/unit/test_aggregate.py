@@ -34,6 +34,14 @@ SHORT = [
 ]
 
 
+def fit_settings(**values) -> FitSettings:
+    """The loop's settings of these tests, every value named: RMSprop at 8e-4, seed 0,
+    windows (chunk 0), the lowest validation MSE selected, no patience, no progress bar.
+    ``values`` gives ``epochs`` and ``batch_size`` (no value here) and overrides the rest."""
+    return FitSettings(**{"optimizer": "rmsprop", "lr": 8e-4, "seed": 0, "chunk": 0, "select": "val_loss",
+                          "check_every": 1, "patience": 0, "progress": False, **values})
+
+
 @pytest.fixture(scope="module")
 def cfg():
     torch.set_num_threads(1)
@@ -55,7 +63,7 @@ def _spec(cfg, net, k=1):
 
 def _round(cfg, net, folder, **kw):
     return run_round(_spec(cfg, net), cfg.train.aggregate, cfg.sampling, PlantParams(), cfg.plant.mass_holder_height,
-                     net, RolloutSettings.from_config(cfg), folder, client=None, **kw)
+                     net, RolloutSettings.from_config(cfg), folder, client=None, overwrite=cfg.shards.overwrite, **kw)
 
 
 # ------------------------------------------------------------------ domain randomisation
@@ -206,7 +214,7 @@ def test_unit_weights_change_nothing_and_zero_weights_hide_their_targets(cfg, ki
     wrong[:, 1::2] += 5.0  # garbage where the weight is zero
     a, b = build(u, False, weights=w), build(wrong, False, weights=w)
     assert evaluate_loss(net, a) == pytest.approx(evaluate_loss(net, b), rel=1e-9)
-    s = FitSettings(lr=1e-3, epochs=2, batch_size=64, progress=False)
+    s = fit_settings(lr=1e-3, epochs=2, batch_size=64)
     n1, n2 = build_network(c, arch), build_network(c, arch)
     for n in (n1, n2):
         n.set_scaling(*plain.feature_stats())

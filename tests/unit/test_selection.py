@@ -28,6 +28,14 @@ SMALL = ["plant.source=config", "tracking.enabled=false", "train.num_threads=1",
          "train.drop_final=0", "model.fnn.hidden=[16,16]"]  # 0.5-0.6 s synthetic data
 
 
+def fit_settings(**values) -> FitSettings:
+    """The loop's settings of these tests, every value named: RMSprop at 8e-4, seed 0,
+    windows (chunk 0), the lowest validation MSE selected, no patience, no progress bar.
+    ``values`` gives ``epochs`` and ``batch_size`` (no value here) and overrides the rest."""
+    return FitSettings(**{"optimizer": "rmsprop", "lr": 8e-4, "seed": 0, "chunk": 0, "select": "val_loss",
+                          "check_every": 1, "patience": 0, "progress": False, **values})
+
+
 @pytest.fixture(scope="module")
 def cfg():
     torch.set_num_threads(1)
@@ -57,7 +65,7 @@ def _fit(cfg, data, epochs, check=None, ckpt=None, **kw):
     train, val = data
     net = build_network(cfg, "fnn")
     net.set_scaling(*train.feature_stats())
-    res = fit(net, train, val, FitSettings(epochs=epochs, batch_size=16, progress=False, **kw),
+    res = fit(net, train, val, fit_settings(epochs=epochs, batch_size=16, **kw),
               checkpoint=ckpt, config_hash="h", check=check)
     return res, net
 
@@ -76,8 +84,8 @@ def test_check_scores_a_network_as_an_independent_rollout_would(cfg):
     with torch.no_grad():
         for w in net.parameters():
             w.zero_()  # i_max · tanh(0) = 0 A
-    settings = RolloutSettings.from_config(cfg)
-    got = ClosedLoopCheck.from_trajectories(x, u, p, settings)(net)
+    rollout_settings = RolloutSettings.from_config(cfg)
+    got = ClosedLoopCheck.from_trajectories(x, u, p, rollout_settings, n_traj=0)(net)
 
     free = simulate(x[:, 0], ZeroPolicy(), 1.0, cfg.ocp.dt, plant=Plant(), params=p, i_max=cfg.plant.i_max,
                     wheel_speed_max=cfg.plant.wheel_speed_max, substeps=cfg.ocp.rk4_substeps)
@@ -91,9 +99,9 @@ def test_check_scores_a_network_as_an_independent_rollout_would(cfg):
     assert got["val_cost_ratio"] == pytest.approx(np.median(ratio), rel=1e-9)
     # The nominal plant for everyone gives another answer: the parameters are honoured.
     nominal = ClosedLoopCheck.from_trajectories(x, u, np.repeat(np.asarray(Plant().param_matrix(1)), 8, 0),
-                                                settings)(net)
+                                                rollout_settings, n_traj=0)(net)
     assert nominal["val_cost_ratio"] != pytest.approx(got["val_cost_ratio"], rel=1e-6)
-    n3 = ClosedLoopCheck.from_trajectories(x, u, p, settings, n_traj=3)
+    n3 = ClosedLoopCheck.from_trajectories(x, u, p, rollout_settings, n_traj=3)
     assert n3.x0.shape == (3, 6) and np.array_equal(n3.x0, x[:3, 0])
 
 

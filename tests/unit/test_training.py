@@ -32,6 +32,14 @@ SHRINK = [
 ]
 
 
+def fit_settings(**values) -> FitSettings:
+    """The loop's settings of these tests, every value named: RMSprop at 8e-4, seed 0,
+    windows (chunk 0), the lowest validation MSE selected, no patience, no progress bar.
+    ``values`` gives ``epochs`` and ``batch_size`` (no value here) and overrides the rest."""
+    return FitSettings(**{"optimizer": "rmsprop", "lr": 8e-4, "seed": 0, "chunk": 0, "select": "val_loss",
+                          "check_every": 1, "patience": 0, "progress": False, **values})
+
+
 @pytest.fixture(scope="module")
 def cfg():
     torch.set_num_threads(1)
@@ -69,7 +77,7 @@ def test_networks_learn_an_lqr_law(cfg, arch, epochs, mode, chunk):
     assert net.mode == (mode or "window")
     train, val = _lqr_data(c, net)
     net.set_scaling(*train.feature_stats())
-    result = fit(net, train, val, FitSettings(lr=3e-3, epochs=epochs, batch_size=64, chunk=chunk, progress=False))
+    result = fit(net, train, val, fit_settings(lr=3e-3, epochs=epochs, batch_size=64, chunk=chunk))
     assert result.initial_val_loss > 0.5  # the LQR currents are large (A²)
     assert result.best_val_loss < 0.1 * result.initial_val_loss
     net.load_state_dict(result.best_state)
@@ -86,7 +94,7 @@ def test_same_seed_same_weights_and_resume_continues_exactly(cfg, tmp_path, mode
         net = build_network(c, "lstm")
         net.set_scaling(*train.feature_stats())
         # stateful: 2 trajectories × 4 chunks of 30 steps per batch (state carried across chunks)
-        fit(net, train, val, FitSettings(epochs=epochs, batch_size=64, seed=seed, chunk=30, progress=False),
+        fit(net, train, val, fit_settings(epochs=epochs, batch_size=64, seed=seed, chunk=30),
             checkpoint=ckpt, config_hash="h")
         return net.state_dict()
 
@@ -106,12 +114,12 @@ def test_sequence_batches_keep_about_batch_size_samples_per_step(cfg):
     x, u, _ = lqr_rollouts(cfg, 3, 4.0, seed=0)
     seq = SequenceSet.build(x, u, False)
     assert seq.n_steps == 400 and len(seq) == 1200
-    assert sequence_plan(seq, FitSettings(batch_size=2048, chunk=100)) == (20, 100, 4)
-    assert sequence_plan(seq, FitSettings(batch_size=2048, chunk=0)) == (5, 400, 1)  # whole trajectories
-    assert sequence_plan(seq, FitSettings(batch_size=64, chunk=150)) == (1, 150, 3)  # last chunk shorter
+    assert sequence_plan(seq, fit_settings(epochs=1, batch_size=2048, chunk=100)) == (20, 100, 4)
+    assert sequence_plan(seq, fit_settings(epochs=1, batch_size=2048, chunk=0)) == (5, 400, 1)  # whole trajectories
+    assert sequence_plan(seq, fit_settings(epochs=1, batch_size=64, chunk=150)) == (1, 150, 3)  # last chunk shorter
     window_net = build_network(compose(SHRINK + ["model.lstm.mode=window"]), "lstm")
     with pytest.raises(TypeError, match="window-mode network trains on WindowSet"):
-        fit(window_net, seq, seq, FitSettings(epochs=1, progress=False))
+        fit(window_net, seq, seq, fit_settings(epochs=1, batch_size=2048))
 
 
 def test_job_reads_the_first_trajectories_of_each_set(cfg, root, caplog):
@@ -242,7 +250,7 @@ def test_trained_fnn_stabilises_the_plant_like_the_lqr_it_imitates(tmp_path):
     train = WindowSet.build(x[tr], u[tr], 1, False)
     net.set_scaling(*train.feature_stats())
     result = fit(net, train, WindowSet.build(x[va], u[va], 1, False),
-                 FitSettings(lr=8e-4, epochs=30, batch_size=256, progress=False))
+                 fit_settings(lr=8e-4, epochs=30, batch_size=256))
     net.load_state_dict(result.best_state)
     from rwip.policies.exported import save_policy
 

@@ -209,7 +209,7 @@ def label_steps(n_steps: int, every: int) -> np.ndarray:
 
 
 def label_rollouts(problem: OcpProblem, solver_settings: dict, x: np.ndarray, params: np.ndarray, every: int,
-                   box: WindowBox | None = None) -> tuple[np.ndarray, pd.DataFrame]:
+                   box: WindowBox | None) -> tuple[np.ndarray, pd.DataFrame]:
     """The expert's current at every ``every``-th visited state of each rollout.
 
     Parameters
@@ -222,8 +222,9 @@ def label_rollouts(problem: OcpProblem, solver_settings: dict, x: np.ndarray, pa
         Visited states.
     params : ndarray, (R, N_PARAMS)
     every : int
-    box : WindowBox, optional
-        ``ocp.window_box``: the expert's window bounds (:func:`rwip.ocp.generate.solve_expert`).
+    box : WindowBox or None
+        ``ocp.window_box``: the expert's window bounds (:func:`rwip.ocp.generate.expert_box`,
+        :func:`rwip.ocp.generate.solve_expert`); None: none (``window_box: false``).
 
     Returns
     -------
@@ -258,7 +259,7 @@ def label_rollouts(problem: OcpProblem, solver_settings: dict, x: np.ndarray, pa
 
 
 def label_shard(index: int, problem: OcpProblem, solver_settings: dict, ids: np.ndarray, rollouts: Rollouts,
-                every: int, dt: float, box: WindowBox | None = None) -> tuple[int, pd.DataFrame, pd.DataFrame]:
+                every: int, dt: float, box: WindowBox | None) -> tuple[int, pd.DataFrame, pd.DataFrame]:
     """Label one shard of rollouts (runs in a Dask worker); returns its steps and metadata."""
     labels, stats = label_rollouts(problem, solver_settings, rollouts.x, rollouts.params, every, box)
     r, n1, _ = rollouts.x.shape
@@ -299,7 +300,8 @@ class RoundSpec:
     problem: OcpProblem
     solver: dict
     rollout: str
-    expert_box: WindowBox | None = None
+    #: :func:`rwip.ocp.generate.expert_box` (``ocp.window_box``); None: no box.
+    expert_box: WindowBox | None
 
     def manifest(self) -> dict[str, Any]:
         out = {"job": self.job, "round": self.round_k, "net": self.net,
@@ -326,8 +328,11 @@ def round_store(folder: Path, round_k: int) -> ShardStore:
 
 def run_round(spec: RoundSpec, agg: Any, sampling: Any, nominal: PlantParams, holder_height: float,
               net: torch.nn.Module, settings: RolloutSettings, folder: Path, client: Any | None,
-              overwrite: bool = False, max_shards: int | None = None) -> dict[str, Any]:
+              overwrite: bool, max_shards: int | None = None) -> dict[str, Any]:
     """Roll out, label and store one round (resuming its finished shards).
+
+    ``overwrite`` (``shards.overwrite``): discard finished shards of another configuration
+    instead of stopping. ``max_shards``: stop after that many shards (tests: a killed run).
 
     Returns
     -------

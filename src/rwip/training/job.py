@@ -21,14 +21,15 @@ from __future__ import annotations
 import csv
 import logging
 import time
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 import torch
 import yaml
 
-from rwip.config.schema import RwipConfig
+from rwip.config.schema import RwipConfig, TrainJob
 from rwip.data.windows import SequenceSet, WindowSet, split_by_trajectory
 from rwip.errors import ConfigError
 from rwip.evaluation.rollout import RolloutSettings
@@ -39,8 +40,8 @@ from rwip.policies.networks import PolicyNet, network_from_config
 from rwip.staging import adopt, publish
 from rwip.tracking import Tracker, params_hash
 from rwip.training.aggregate import aggregate_and_finetune, write_summary
-from rwip.training.data import load_job_data
-from rwip.training.loop import FitResult, FitSettings, fit, resolve_device
+from rwip.training.data import ImitationSet, load_job_data
+from rwip.training.loop import Data, FitResult, FitSettings, fit, resolve_device
 from rwip.training.selection import CHECK_KEYS, ClosedLoopCheck
 
 log = logging.getLogger(__name__)
@@ -76,6 +77,241 @@ def write_curve(path: Path, history: list[dict[str, float]]) -> None:
     tmp.replace(path)
 
 
+@dataclass
+class JobData:
+    """A job's trajectories, split by trajectory, and the samples its network trains on.
+
+    Attributes
+    ----------
+    data : ImitationSet
+        All of the job's trajectories (their fingerprint is part of the resume identity).
+    train_rows, val_rows : ndarray of int
+        Rows of ``data`` in the training and the validation split (``train.val_fraction``).
+    check_set : ImitationSet
+        The validation trajectories over the whole horizon: what the closed-loop checks
+        roll out from.
+    keep : int or None
+        Control steps of each trajectory that enter the loss (``train.drop_final``);
+        None: all of them.
+    train, val : WindowSet or SequenceSet
+        The samples of the two splits (``keep`` applied), on the training device.
+    """
+
+    data: ImitationSet
+    train_rows: np.ndarray
+    val_rows: np.ndarray
+    check_set: ImitationSet
+    keep: int | None
+    train: Data
+    val: Data
+
+
+@dataclass
+class JobFolders:
+    """Where a job writes: the model folder, its work folder and the aggregation rounds'."""
+
+    out: Path
+    work: Path
+    agg_out: Path
+    agg_work: Path
+
+    @classmethod
+    def prepare(cls, paths: Paths, name: str) -> "JobFolders":
+        """Create the model and work folders and adopt resume state left by older layouts."""
+        out = paths.model(name, write=True)
+        out.mkdir(parents=True, exist_ok=True)
+        work = paths.work("train", name)
+        work.mkdir(parents=True, exist_ok=True)
+        folders = cls(out, work, paths.aggregate(name, write=True), work / "aggregate")
+        adopt(out / CHECKPOINT, work / CHECKPOINT)  # a model folder from before work folders
+        adopt(folders.agg_out, folders.agg_work)
+        return folders
+
+
+def loss_steps(cfg: RwipConfig, n_steps: int) -> int | None:
+    """Control steps of an ``n_steps`` trajectory that enter the loss (``train.drop_final``);
+    None: all. ConfigError if nothing would be left."""
+    tc = cfg.train
+    if tc.drop_final <= 0:
+        return None
+    keep = n_steps - int(round(tc.drop_final / cfg.ocp.dt))
+    if keep < 1:
+        raise ConfigError("train.drop_final", f"{tc.drop_final} s leaves nothing of the "
+                          f"{n_steps * cfg.ocp.dt:g} s trajectories")
+    return keep
+
+
+def prepare_data(cfg: RwipConfig, job: TrainJob, paths: Paths, net: PolicyNet, device: torch.device) -> JobData:
+    """The job's trajectories (``paths.clean(set)``), split by trajectory, and the samples
+    ``net`` trains on; sets ``net``'s feature scaling from the training samples.
+
+    Stateful nets train on whole trajectories (chunked BPTT), the others on windows.
+    """
+    tc = cfg.train
+    data = load_job_data({s: paths.clean(s) for s in SETS}, {"nominal": job.nominal, "perturbed": job.perturbed})
+    train_rows, val_rows = split_by_trajectory(data.source, tc.val_fraction, tc.seed)
+    train_set, val_set = data.subset(train_rows), data.subset(val_rows)
+    # The checks roll out the whole horizon; only the loss leaves the final arcs out.
+    check_set = val_set
+    keep = loss_steps(cfg, data.u.shape[1])
+    if keep is not None:
+        train_set, val_set = train_set.head_steps(keep), val_set.head_steps(keep)
+    if net.mode == "stateful":
+        train_w: Data = SequenceSet.build(train_set.x, train_set.u, net.with_currents, device)
+        val_w: Data = SequenceSet.build(val_set.x, val_set.u, net.with_currents, device)
+    else:
+        train_w = WindowSet.build(train_set.x, train_set.u, net.window, net.with_currents, device)
+        val_w = WindowSet.build(val_set.x, val_set.u, net.window, net.with_currents, device)
+    net.set_scaling(*train_w.feature_stats())
+    return JobData(data, train_rows, val_rows, check_set, keep, train_w, val_w)
+
+
+def closed_loop_check(cfg: RwipConfig, check_set: ImitationSet) -> tuple[ClosedLoopCheck | None,
+                                                                          RolloutSettings | None]:
+    """The selection's check and its rollout settings (``train.select.by=closed_loop``),
+    from the validation trajectories' initial states; (None, None) for ``val_loss``."""
+    sel = cfg.train.select
+    if sel.by != "closed_loop":
+        return None, None
+    rollout_settings = RolloutSettings.from_config(cfg)
+    check = ClosedLoopCheck.from_trajectories(check_set.x, check_set.u, check_set.params, rollout_settings,
+                                              n_traj=sel.n_traj)
+    return check, rollout_settings
+
+
+def resume_identity(cfg: RwipConfig, job: TrainJob, net: PolicyNet, data: ImitationSet, device: torch.device,
+                    settings: FitSettings, rollout_settings: RolloutSettings | None) -> dict[str, Any]:
+    """What the first fit's checkpoint must have been trained with to be resumed from.
+
+    Its :func:`rwip.tracking.params_hash` is the checkpoint's config hash, so its contents
+    must not change: a different hash trains from scratch (tests/unit/test_training_job.py
+    pins it). The aggregation rounds extend it with their own keys.
+    """
+    tc = cfg.train
+    identity = {
+        "job": job.model_dump(), "arch": net.spec(), "data": data.fingerprint(),
+        # Patience, like the epoch count, only says when to stop: a resume may change it.
+        # The aggregation rounds come after the first fit and have identities of their own:
+        # changing them must not restart it (measured: rounds 2 -> 1 retrained from scratch).
+        "train": tc.model_dump(exclude={"epochs": True, "device": True, "num_threads": True, "jobs": True,
+                                        "select": {"patience"}, "aggregate": True}),
+        "device_type": device.type,
+    }
+    if net.mode == "stateful":
+        identity["chunk"] = settings.chunk  # the chunk changes the gradients, so a resume must match it
+    if rollout_settings is not None:
+        # The checks' scores are in the checkpoint's history: a resume must score alike.
+        identity["closed_loop"] = repr(rollout_settings)
+    return identity
+
+
+def epoch_logger(tracker: Tracker) -> Callable[[dict[str, float]], None]:
+    """``fit``'s ``on_epoch``: the losses and the checks' scores of an epoch to MLflow."""
+    def on_epoch(entry: dict[str, float]) -> None:
+        keys = ("train_loss", "val_loss", *CHECK_KEYS)
+        tracker.log_metrics({k: entry[k] for k in keys if k in entry}, step=entry["epoch"])
+
+    return on_epoch
+
+
+def run_rounds(cfg: RwipConfig, name: str, job: TrainJob, net: PolicyNet, first: FitResult, samples: JobData,
+               settings: FitSettings, check: ClosedLoopCheck | None, identity: dict[str, Any], paths: Paths,
+               folders: JobFolders, device: torch.device, tracker: Tracker,
+               on_epoch: Callable[[dict[str, float]], None]) -> tuple[FitResult, list[dict[str, Any]]]:
+    """The aggregation rounds after the first fit (:func:`aggregate_and_finetune`) of a job
+    with ``aggregate: true``, their metrics to MLflow; then ``rounds.json`` (an empty list
+    without aggregation: the folder is a stage output) published with the rounds' shards.
+
+    Returns the last fit's result (the first fit's without rounds) and the rounds' metrics.
+    """
+    result, rounds = first, []
+    if job.aggregate and cfg.train.aggregate.rounds > 0:
+        net.load_state_dict(first.best_state)
+        with dask_client(cfg.parallel) as client:
+            result, rounds = aggregate_and_finetune(cfg, name, net, first, samples.train, samples.val, settings,
+                                                    check, identity, paths, folders.agg_work, samples.keep, device,
+                                                    client, on_epoch)
+        for r in rounds:
+            tracker.log_metrics({f"aggregate_{k}": v for k, v in r.items() if k != "round"}, step=r["round"])
+    write_summary(folders.agg_work, rounds)
+    publish(folders.agg_work, folders.agg_out, keep=True, exclude=("*.pt", ".writer.lock"))
+    return result, rounds
+
+
+def export_model(net: PolicyNet, result: FitResult, out: Path, name: str, selected_by: str, samples: JobData,
+                 data_id: str, raw: Mapping[str, Any] | None) -> tuple[dict[str, Any], float]:
+    """Load the selected weights into ``net`` and write the policy files (``save_policy``,
+    with the training record in ``policy.json``; ``data_id``: the data's fingerprint) and
+    ``config.yaml``; RuntimeError if an exported flavour differs from PyTorch.
+
+    Returns the policy's metadata and the export time, s.
+    """
+    net.load_state_dict(result.best_state)
+    t0 = time.perf_counter()
+    meta = save_policy(net, out, name, extra={
+        "trained": {"job": name, "epochs": len(result.history), "best_epoch": result.best_epoch,
+                    "selected_by": selected_by, "best_val_loss": result.best_val_loss,
+                    "best_val_success": result.best_val_success, "n_traj_train": int(len(samples.train_rows)),
+                    "n_traj_val": int(len(samples.val_rows)), "data": data_id},
+    })
+    export_s = time.perf_counter() - t0
+    if raw is not None:
+        (out / CONFIG_YAML).write_text(yaml.safe_dump(dict(raw), sort_keys=False))
+    if max(meta["parity_onnx"], meta["parity_torchscript"]) > 1e-4:
+        raise RuntimeError(f"{out}: exported model differs from PyTorch by "
+                           f"{max(meta['parity_onnx'], meta['parity_torchscript']):.3g} A (export broken)")
+    return meta, export_s
+
+
+def register_model(tracker: Tracker, net: PolicyNet, val: Data, name: str, out: Path, device: torch.device) -> None:
+    """Log the network as the MLflow model ``rwip-<name>`` and the model folder as artifacts."""
+    stateful = net.mode == "stateful"
+    if stateful:
+        # The PyTorch flavour logs the whole-sequence forward: (B, T, F) from t = 0 -> (B, T, 2).
+        example = val.features[:2, : min(50, val.n_steps)].cpu().numpy()
+    else:
+        example = val.gather(torch.arange(min(4, len(val)), device=device))[0].cpu().numpy()
+    tracker.log_torch_model(net.cpu().eval(), f"rwip-{name}", example, dynamic_axes=(0, 1) if stateful else (0,))
+    tracker.log_artifact(out, "model_files")
+
+
+def job_metrics(arch: str, net: PolicyNet, selected_by: str, first: FitResult, result: FitResult,
+                rounds: list[dict[str, Any]], samples: JobData, meta: dict[str, Any],
+                export_s: float) -> dict[str, Any]:
+    """The stage's ``metrics.json``: losses (A²), counts, throughput and export parity."""
+    last = result.history[-1] if result.history else {"train_loss": float("nan"), "val_loss": float("nan")}
+    source = samples.data.source
+    return {
+        "arch": arch,
+        "best_val_loss": result.best_val_loss,
+        "best_epoch": result.best_epoch,
+        "selected_by": selected_by,
+        "best_val_success": result.best_val_success,
+        "stopped_early": result.stopped_early,
+        "initial_val_loss": result.initial_val_loss,
+        "final_train_loss": last["train_loss"],
+        "final_val_loss": last["val_loss"],
+        "epochs": len(result.history),
+        "resumed_from_epoch": first.resumed_from,  # of the first fit (each round reports its own resume)
+        "n_traj_train": int(len(samples.train_rows)),
+        "n_traj_val": int(len(samples.val_rows)),
+        "n_traj_nominal": int(np.sum(source == "nominal")),
+        "n_traj_perturbed": int(np.sum(source == "perturbed")),
+        "n_samples_train": len(samples.train),
+        "mode": net.mode,
+        # The first fit and every round's fine-tuning (epochs run in this call).
+        "train_time_s": round(first.train_time_s + sum(r["finetune_s"] for r in rounds), 3),
+        "aggregation_s": round(sum(r["rollout_s"] + r["label_wall_s"] + r["finetune_s"] for r in rounds), 3),
+        "samples_per_s": round(result.samples_per_s, 1),
+        "export_time_s": round(export_s, 3),
+        "parity_onnx": meta["parity_onnx"],
+        "parity_torchscript": meta["parity_torchscript"],
+        "device": result.device,
+        "aggregation_rounds": len(rounds),
+        "aggregation": {f"round_{r['round']}": r for r in rounds},
+    }
+
+
 def train_job(
     cfg: RwipConfig,
     name: str,
@@ -107,137 +343,26 @@ def train_job(
         Metrics (losses in A², counts, throughput, export parity).
     """
     job = job_of(cfg, name)
-    tc = cfg.train
     tracker = tracker or Tracker(None)
-    if tc.num_threads > 0:
-        torch.set_num_threads(tc.num_threads)
-    device = resolve_device(tc.device)
-    data = load_job_data({s: paths.clean(s) for s in SETS}, {"nominal": job.nominal, "perturbed": job.perturbed})
-    train_rows, val_rows = split_by_trajectory(data.source, tc.val_fraction, tc.seed)
-    train_set, val_set = data.subset(train_rows), data.subset(val_rows)
-    # The checks roll out the whole horizon; only the loss leaves the final arcs out.
-    check_set = val_set
-    keep = None
-    if tc.drop_final > 0:
-        n_steps = data.u.shape[1]
-        keep = n_steps - int(round(tc.drop_final / cfg.ocp.dt))
-        if keep < 1:
-            raise ConfigError("train.drop_final", f"{tc.drop_final} s leaves nothing of the "
-                              f"{n_steps * cfg.ocp.dt:g} s trajectories")
-        train_set, val_set = train_set.head_steps(keep), val_set.head_steps(keep)
+    if cfg.train.num_threads > 0:
+        torch.set_num_threads(cfg.train.num_threads)
+    device = resolve_device(cfg.train.device)
     net = build_network(cfg, job.arch)
-    stateful = net.mode == "stateful"
-    # Stateful nets train on whole trajectories (chunked BPTT); the others on windows.
-    chunk = getattr(cfg.model, job.arch).chunk if stateful else 0
-    if stateful:
-        train_w: WindowSet | SequenceSet = SequenceSet.build(train_set.x, train_set.u, net.with_currents, device)
-        val_w: WindowSet | SequenceSet = SequenceSet.build(val_set.x, val_set.u, net.with_currents, device)
-    else:
-        train_w = WindowSet.build(train_set.x, train_set.u, net.window, net.with_currents, device)
-        val_w = WindowSet.build(val_set.x, val_set.u, net.window, net.with_currents, device)
-    net.set_scaling(*train_w.feature_stats())
+    samples = prepare_data(cfg, job, paths, net, device)
+    folders = JobFolders.prepare(paths, name)
+    settings = FitSettings.from_config(cfg, job.arch)
+    check, rollout_settings = closed_loop_check(cfg, samples.check_set)
+    identity = resume_identity(cfg, job, net, samples.data, device, settings, rollout_settings)
+    log.info("train@%s: %s on %d + %d trajectories (%d + %d samples), %s", name, job.arch, len(samples.train_rows),
+             len(samples.val_rows), len(samples.train), len(samples.val), device)
 
-    out = paths.model(name, write=True)
-    out.mkdir(parents=True, exist_ok=True)
-    work = paths.work("train", name)
-    work.mkdir(parents=True, exist_ok=True)
-    agg_out, agg_work = paths.aggregate(name, write=True), work / "aggregate"
-    adopt(out / CHECKPOINT, work / CHECKPOINT)  # a model folder from before work folders
-    adopt(agg_out, agg_work)
-    sel = tc.select
-    identity = {
-        "job": job.model_dump(), "arch": net.spec(), "data": data.fingerprint(),
-        # Patience, like the epoch count, only says when to stop: a resume may change it.
-        # The aggregation rounds come after the first fit and have identities of their own:
-        # changing them must not restart it (measured: rounds 2 -> 1 retrained from scratch).
-        "train": tc.model_dump(exclude={"epochs": True, "device": True, "num_threads": True, "jobs": True,
-                                        "select": {"patience"}, "aggregate": True}),
-        "device_type": device.type,
-    }
-    if stateful:
-        identity["chunk"] = chunk  # the chunk changes the gradients, so a resume must match it
-    check = None
-    if sel.by == "closed_loop":
-        rollout_settings = RolloutSettings.from_config(cfg)
-        check = ClosedLoopCheck.from_trajectories(check_set.x, check_set.u, check_set.params, rollout_settings,
-                                                  sel.n_traj)
-        # The checks' scores are in the checkpoint's history: a resume must score alike.
-        identity["closed_loop"] = repr(rollout_settings)
-    settings = FitSettings(optimizer=tc.optimizer, lr=tc.lr, epochs=tc.epochs, batch_size=tc.batch_size,
-                           seed=tc.seed, chunk=chunk, select=sel.by, check_every=sel.every, patience=sel.patience)
-    log.info("train@%s: %s on %d + %d trajectories (%d + %d samples), %s", name, job.arch, len(train_rows),
-             len(val_rows), len(train_w), len(val_w), device)
+    on_epoch = epoch_logger(tracker)
+    first = fit(net, samples.train, samples.val, settings, checkpoint=folders.work / CHECKPOINT,
+                config_hash=params_hash(identity), on_epoch=on_epoch, check=check)
+    result, rounds = run_rounds(cfg, name, job, net, first, samples, settings, check, identity, paths, folders,
+                                device, tracker, on_epoch)
+    write_curve(folders.out / CURVE_CSV, result.history)
 
-    def on_epoch(entry: dict[str, float]) -> None:
-        keys = ("train_loss", "val_loss", *CHECK_KEYS)
-        tracker.log_metrics({k: entry[k] for k in keys if k in entry}, step=entry["epoch"])
-
-    result: FitResult = fit(net, train_w, val_w, settings, checkpoint=work / CHECKPOINT,
-                            config_hash=params_hash(identity), on_epoch=on_epoch, check=check)
-    rounds: list[dict[str, Any]] = []
-    first_fit_s, first_resumed = result.train_time_s, result.resumed_from
-    if job.aggregate and tc.aggregate.rounds > 0:
-        net.load_state_dict(result.best_state)
-        with dask_client(cfg.parallel) as client:
-            result, rounds = aggregate_and_finetune(cfg, name, net, result, train_w, val_w, settings, check,
-                                                    identity, paths, agg_work, keep, device, client, on_epoch)
-        for r in rounds:
-            tracker.log_metrics({f"aggregate_{k}": v for k, v in r.items() if k != "round"}, step=r["round"])
-    # Always written (an empty list without aggregation): the folder is a stage output.
-    write_summary(agg_work, rounds)
-    publish(agg_work, agg_out, keep=True, exclude=("*.pt", ".writer.lock"))
-    write_curve(out / CURVE_CSV, result.history)
-
-    net.load_state_dict(result.best_state)
-    t0 = time.perf_counter()
-    meta = save_policy(net, out, name, extra={
-        "trained": {"job": name, "epochs": len(result.history), "best_epoch": result.best_epoch,
-                    "selected_by": sel.by, "best_val_loss": result.best_val_loss,
-                    "best_val_success": result.best_val_success, "n_traj_train": int(len(train_rows)),
-                    "n_traj_val": int(len(val_rows)), "data": identity["data"]},
-    })
-    export_s = time.perf_counter() - t0
-    if raw is not None:
-        (out / CONFIG_YAML).write_text(yaml.safe_dump(dict(raw), sort_keys=False))
-    if max(meta["parity_onnx"], meta["parity_torchscript"]) > 1e-4:
-        raise RuntimeError(f"{out}: exported model differs from PyTorch by "
-                           f"{max(meta['parity_onnx'], meta['parity_torchscript']):.3g} A (export broken)")
-
-    if stateful:
-        # The PyTorch flavour logs the whole-sequence forward: (B, T, F) from t = 0 -> (B, T, 2).
-        example = val_w.features[:2, : min(50, val_w.n_steps)].cpu().numpy()
-    else:
-        example = val_w.gather(torch.arange(min(4, len(val_w)), device=device))[0].cpu().numpy()
-    tracker.log_torch_model(net.cpu().eval(), f"rwip-{name}", example, dynamic_axes=(0, 1) if stateful else (0,))
-    tracker.log_artifact(out, "model_files")
-
-    last = result.history[-1] if result.history else {"train_loss": float("nan"), "val_loss": float("nan")}
-    return {
-        "arch": job.arch,
-        "best_val_loss": result.best_val_loss,
-        "best_epoch": result.best_epoch,
-        "selected_by": sel.by,
-        "best_val_success": result.best_val_success,
-        "stopped_early": result.stopped_early,
-        "initial_val_loss": result.initial_val_loss,
-        "final_train_loss": last["train_loss"],
-        "final_val_loss": last["val_loss"],
-        "epochs": len(result.history),
-        "resumed_from_epoch": first_resumed,  # of the first fit (each round reports its own resume)
-        "n_traj_train": int(len(train_rows)),
-        "n_traj_val": int(len(val_rows)),
-        "n_traj_nominal": int(np.sum(data.source == "nominal")),
-        "n_traj_perturbed": int(np.sum(data.source == "perturbed")),
-        "n_samples_train": len(train_w),
-        "mode": net.mode,
-        # The first fit and every round's fine-tuning (epochs run in this call).
-        "train_time_s": round(first_fit_s + sum(r["finetune_s"] for r in rounds), 3),
-        "aggregation_s": round(sum(r["rollout_s"] + r["label_wall_s"] + r["finetune_s"] for r in rounds), 3),
-        "samples_per_s": round(result.samples_per_s, 1),
-        "export_time_s": round(export_s, 3),
-        "parity_onnx": meta["parity_onnx"],
-        "parity_torchscript": meta["parity_torchscript"],
-        "device": result.device,
-        "aggregation_rounds": len(rounds),
-        "aggregation": {f"round_{r['round']}": r for r in rounds},
-    }
+    meta, export_s = export_model(net, result, folders.out, name, settings.select, samples, identity["data"], raw)
+    register_model(tracker, net, samples.val, name, folders.out, device)
+    return job_metrics(job.arch, net, settings.select, first, result, rounds, samples, meta, export_s)

@@ -55,26 +55,53 @@ EVAL_BATCH = 16384
 
 @dataclass
 class FitSettings:
-    """What the loop needs of ``train`` (see :class:`rwip.config.schema.TrainSection`)."""
+    """What the loop needs of ``train`` (see :class:`rwip.config.schema.TrainSection`).
 
-    optimizer: str = "rmsprop"
-    lr: float = 8e-4
-    epochs: int = 100
-    batch_size: int = 2048
-    seed: int = 0
-    progress: bool = True
+    The fields that have a configuration key have no default here: ``conf/`` is the one
+    place their defaults live. Build from a validated configuration with
+    :meth:`from_config`; tests and benchmarks name every value (or replace some of a
+    :meth:`from_config`).
+    """
+
+    #: ``train.optimizer``: ``rmsprop``, ``adam`` or ``sgd``.
+    optimizer: str
+    #: ``train.lr``.
+    lr: float
+    #: ``train.epochs``.
+    epochs: int
+    #: ``train.batch_size``: samples per optimiser step.
+    batch_size: int
+    #: ``train.seed``: each epoch's shuffling and dropout.
+    seed: int
     #: Sequences only: truncated-BPTT chunk in steps (``model.<arch>.chunk``); 0 or
     #: at least the trajectory length: whole trajectories.
-    chunk: int = 0
-    #: ``val_loss`` or ``closed_loop`` (needs ``fit(check=...)``).
-    select: str = "val_loss"
-    #: Epochs between closed-loop checks (and always the last epoch).
-    check_every: int = 1
-    #: Stop after this many epochs without a better checkpoint; 0: never.
-    patience: int = 0
+    chunk: int
+    #: ``train.select.by``: ``val_loss`` or ``closed_loop`` (needs ``fit(check=...)``).
+    select: str
+    #: ``train.select.every``: epochs between closed-loop checks (and always the last epoch).
+    check_every: int
+    #: ``train.select.patience``: stop after this many epochs without a better
+    #: checkpoint; 0: never.
+    patience: int
+    #: Show a progress bar.
+    progress: bool = True
     #: Score the starting network with the check too, so that it competes as epoch 0
     #: (fine-tuning: a round of aggregation keeps its start unless an epoch beats it).
     check_initial: bool = False
+
+    @classmethod
+    def from_config(cls, cfg: Any, arch: str) -> "FitSettings":
+        """The first fit's settings of a job of ``arch`` from the validated configuration.
+
+        ``train`` (optimiser, rate, epochs, batch, seed, ``select``) and, for a stateful
+        recurrent ``model.<arch>`` (``mode: stateful``), its ``chunk``; window networks
+        train on windows, chunk 0.
+        """
+        tc, sel, net = cfg.train, cfg.train.select, getattr(cfg.model, arch)
+        # Stateful as rwip.policies.networks.network_from_config decides it.
+        stateful = arch in ("rnn", "lstm") and getattr(net, "mode", "window") == "stateful"
+        return cls(optimizer=tc.optimizer, lr=tc.lr, epochs=tc.epochs, batch_size=tc.batch_size, seed=tc.seed,
+                   chunk=net.chunk if stateful else 0, select=sel.by, check_every=sel.every, patience=sel.patience)
 
 
 @dataclass

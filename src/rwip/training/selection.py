@@ -75,7 +75,7 @@ class ClosedLoopCheck:
 
     @classmethod
     def from_trajectories(cls, x: np.ndarray, u: np.ndarray, params: np.ndarray, settings: RolloutSettings,
-                          n_traj: int = 0, plant: Plant | None = None) -> "ClosedLoopCheck":
+                          n_traj: int, plant: Plant | None = None) -> "ClosedLoopCheck":
         """From reference trajectories (the validation split).
 
         Parameters
@@ -89,7 +89,7 @@ class ClosedLoopCheck:
             Integrator, limits, cost weights and success criterion; the horizon is
             replaced by the trajectories' own, N · dt.
         n_traj : int
-            Use the first ``n_traj`` trajectories; 0: all.
+            Use the first ``n_traj`` trajectories; 0: all (``train.select.n_traj``).
         plant : Plant, optional
         """
         # The rollouts span the references' own horizon (ocp.horizon for OCP data), so
