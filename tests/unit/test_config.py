@@ -115,3 +115,20 @@ def test_ranges_beyond_what_the_rig_and_physics_allow_are_refused(override, key)
 
     with pytest.raises(ConfigError, match=rf"config error: {re.escape(key)}"):
         compose([override])
+
+
+def _fields_with_defaults(model, prefix=""):
+    import pydantic
+
+    for name, field in model.model_fields.items():
+        if not field.is_required():
+            yield prefix + name
+        for t in getattr(field.annotation, "__args__", (field.annotation,)):
+            if isinstance(t, type) and issubclass(t, pydantic.BaseModel):
+                yield from _fields_with_defaults(t, prefix + name + ".")
+
+
+def test_the_schema_holds_no_default_so_conf_is_the_only_place_one_lives():
+    from rwip.config.schema import RwipConfig
+
+    assert list(_fields_with_defaults(RwipConfig)) == []

@@ -176,8 +176,8 @@ class RecurrentArch(Section):
     window: int = Field(ge=1, description="steps per input window (mode=window only)")
     with_currents: bool
     mode: Literal["stateful", "window"] = Field(
-        "stateful", description="stateful: carry (h, c) across control steps; window: re-run W steps each step")
-    chunk: int = Field(100, ge=0, description="mode=stateful training: truncated-BPTT chunk in steps, state "
+        description="stateful: carry (h, c) across control steps; window: re-run W steps each step")
+    chunk: int = Field(ge=0, description="mode=stateful training: truncated-BPTT chunk in steps, state "
                        "carried across a trajectory's chunks; 0 = whole trajectories")
 
 
