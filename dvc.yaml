@@ -4,6 +4,11 @@
 # the stage's own folder. No output but check_config's stamp is `persist`: interrupted
 # stages resume from their work folders under .rwip/work (not outputs), so DVC's run
 # cache records and restores every stage run (rwip.staging; README, "What to commit").
+# Code deps (src/...) are exactly the modules a stage's module imports, transitively,
+# except the infrastructure that decides where and whether a stage runs but not what it
+# computes (errors, paths, work folders, MLflow, Dask, validation; the list and why:
+# tests/unit/test_architecture.py, which checks every stage). After moving code, print
+# the lists with `python tests/unit/test_architecture.py --deps`.
 stages:
   # Upstream of everything (sysid_record depends on its constant output): a bad value
   # composed by `dvc exp run -S` stops here, before DVC removes any stage's outputs.
@@ -12,7 +17,27 @@ stages:
   check_config:
     cmd: python -m rwip.stages.check_config --params params.yaml
     deps:
-      - src/rwip/config
+      - src/rwip/ocp
+      - src/rwip/plant
+      - src/rwip/casadi_build.py
+      - src/rwip/config/__init__.py
+      - src/rwip/config/base.py
+      - src/rwip/config/load.py
+      - src/rwip/config/rig.py
+      - src/rwip/config/schema.py
+      - src/rwip/criteria.py
+      - src/rwip/data/shards.py
+      - src/rwip/data/trajectories.py
+      - src/rwip/errors.py
+      - src/rwip/evaluation/__init__.py
+      - src/rwip/evaluation/data.py
+      - src/rwip/evaluation/rollout.py
+      - src/rwip/evaluation/stats.py
+      - src/rwip/interrupts.py
+      - src/rwip/parallel.py
+      - src/rwip/paths.py
+      - src/rwip/policies/__init__.py
+      - src/rwip/policies/base.py
       - src/rwip/stages/check_config.py
     params:
       - params.yaml:
@@ -23,9 +48,22 @@ stages:
     cmd: python -m rwip.stages.sysid_record --config-dir . --config-name params
     deps:
       - data/check_config/valid.txt
-      - src/rwip/rig
       - src/rwip/plant
+      - src/rwip/casadi_build.py
+      - src/rwip/data/episodes.py
+      - src/rwip/policies/__init__.py
+      - src/rwip/policies/base.py
+      - src/rwip/rig/__init__.py
+      - src/rwip/rig/base.py
+      - src/rwip/rig/daq.py
+      - src/rwip/rig/episode.py
+      - src/rwip/rig/recording.py
+      - src/rwip/rig/safety.py
+      - src/rwip/rig/session.py
+      - src/rwip/rig/twin.py
+      - src/rwip/rig/watchdog.py
       - src/rwip/stages/sysid_record.py
+      - src/rwip/sysid/fit.py
     params: [plant.params, plant.i_max, plant.wheel_speed_max, plant.mass_holder_height, rig]
     outs:
       - data/sysid_record/free_theta1.parquet
@@ -44,11 +82,13 @@ stages:
       - data/sysid_record/spindown_w1.parquet
       - data/sysid_record/spindown_w2.parquet
       - data/sysid_record/records.json
-      - src/rwip/rig
-      - src/rwip/plant
-      - src/rwip/thesis.py
       - src/rwip/report/thesis_values.yaml
+      - src/rwip/plant
+      - src/rwip/sysid
+      - src/rwip/casadi_build.py
+      - src/rwip/data/episodes.py
       - src/rwip/stages/identify.py
+      - src/rwip/thesis.py
     params: [plant.params, rig.sysid]
     outs:
       - data/identify/plant.yaml
@@ -68,10 +108,11 @@ stages:
         - src/rwip/ocp
         - src/rwip/plant
         - src/rwip/casadi_build.py
+        - src/rwip/criteria.py
         - src/rwip/data/shards.py
         - src/rwip/data/trajectories.py
-        - src/rwip/parallel.py
-        - src/rwip/criteria.py
+        - src/rwip/policies/__init__.py
+        - src/rwip/policies/base.py
         - src/rwip/stages/generate.py
       # Not `parallel`: the data do not depend on the worker count or the cluster.
       params:
@@ -97,11 +138,19 @@ stages:
       deps:
         - data/ocp/${item}/steps
         - data/ocp/${item}/meta
-        - src/rwip/data
-        - src/rwip/criteria.py
-        - src/rwip/thesis.py
         - src/rwip/report/thesis_values.yaml
+        - src/rwip/ocp
+        - src/rwip/plant
+        - src/rwip/casadi_build.py
+        - src/rwip/criteria.py
+        - src/rwip/data/filtering.py
+        - src/rwip/data/shards.py
+        - src/rwip/data/split.py
+        - src/rwip/data/trajectories.py
+        - src/rwip/policies/__init__.py
+        - src/rwip/policies/base.py
         - src/rwip/stages/filter.py
+        - src/rwip/thesis.py
       params:
         - filter
         - ocp
@@ -127,23 +176,31 @@ stages:
         - data/clean/nominal/train_meta.parquet
         - data/clean/perturbed/train.parquet
         - data/clean/perturbed/train_meta.parquet
-        - src/rwip/training
+        - src/rwip/ocp
+        - src/rwip/plant
+        - src/rwip/casadi_build.py
+        - src/rwip/criteria.py
+        - src/rwip/data/shards.py
+        - src/rwip/data/split.py
+        - src/rwip/data/trajectories.py
+        - src/rwip/data/windows.py
+        - src/rwip/evaluation/__init__.py
+        - src/rwip/evaluation/data.py
+        - src/rwip/evaluation/rollout.py
+        - src/rwip/evaluation/stats.py
+        - src/rwip/policies/__init__.py
+        - src/rwip/policies/base.py
+        - src/rwip/policies/exported.py
+        - src/rwip/policies/mpc.py
         - src/rwip/policies/networks.py
         - src/rwip/policies/neural.py
-        - src/rwip/policies/exported.py
-        - src/rwip/data/windows.py
         - src/rwip/stages/train.py
-        # the closed-loop checks of train.select.by=closed_loop, and the aggregation
-        # rounds' rollouts and expert labels (train.aggregate)
-        - src/rwip/evaluation/rollout.py
-        - src/rwip/criteria.py
-        - src/rwip/plant
-        - src/rwip/ocp
-        - src/rwip/policies/mpc.py
-        - src/rwip/policies/base.py
-        - src/rwip/casadi_build.py
-        - src/rwip/data/shards.py
-        - src/rwip/parallel.py
+        - src/rwip/training/__init__.py
+        - src/rwip/training/aggregate.py
+        - src/rwip/training/data.py
+        - src/rwip/training/job.py
+        - src/rwip/training/loop.py
+        - src/rwip/training/selection.py
       params:
         - model.${item.arch}
         - train.optimizer
@@ -189,10 +246,27 @@ stages:
       - models/fnn_nominal
       - models/rnn_nominal
       - models/lstm_robust
-      - src/rwip/evaluation
-      - src/rwip/policies
       - src/rwip/plant
-      - src/rwip/ocp
+      - src/rwip/policies
+      - src/rwip/casadi_build.py
+      - src/rwip/criteria.py
+      - src/rwip/data/trajectories.py
+      - src/rwip/evaluation/__init__.py
+      - src/rwip/evaluation/data.py
+      - src/rwip/evaluation/figures.py
+      - src/rwip/evaluation/policies.py
+      - src/rwip/evaluation/rollout.py
+      - src/rwip/evaluation/run.py
+      - src/rwip/evaluation/stats.py
+      - src/rwip/evaluation/summary.py
+      - src/rwip/ocp/__init__.py
+      - src/rwip/ocp/base.py
+      - src/rwip/ocp/compiled.py
+      - src/rwip/ocp/guess.py
+      - src/rwip/ocp/naive.py
+      - src/rwip/ocp/problem.py
+      - src/rwip/ocp/solver.py
+      - src/rwip/ocp/transcription.py
       - src/rwip/stages/evaluate.py
     params: [evaluate, ocp, plant, sampling.sets]
     outs:
@@ -215,15 +289,27 @@ stages:
     cmd: python -m rwip.stages.ceiling --config-dir . --config-name params
     deps:
       - data/identify/plant.yaml
-      - src/rwip/evaluation/ceiling.py
-      - src/rwip/evaluation/protocols.py
-      - src/rwip/criteria.py
-      - src/rwip/ocp
       - src/rwip/plant
       - src/rwip/casadi_build.py
+      - src/rwip/criteria.py
       - src/rwip/data/shards.py
       - src/rwip/data/trajectories.py
-      - src/rwip/parallel.py
+      - src/rwip/evaluation/__init__.py
+      - src/rwip/evaluation/ceiling.py
+      - src/rwip/evaluation/data.py
+      - src/rwip/evaluation/protocols.py
+      - src/rwip/evaluation/rollout.py
+      - src/rwip/evaluation/stats.py
+      - src/rwip/ocp/__init__.py
+      - src/rwip/ocp/base.py
+      - src/rwip/ocp/compiled.py
+      - src/rwip/ocp/guess.py
+      - src/rwip/ocp/naive.py
+      - src/rwip/ocp/problem.py
+      - src/rwip/ocp/solver.py
+      - src/rwip/ocp/transcription.py
+      - src/rwip/policies/__init__.py
+      - src/rwip/policies/base.py
       - src/rwip/stages/ceiling.py
     # Not `parallel`: the verdicts do not depend on the worker count.
     # `ocp` but ocp.terminal, which changes the cost, not what is feasible.
@@ -266,11 +352,20 @@ stages:
       - models/rnn_nominal
       - models/lstm_robust
       - src/rwip/evaluation
-      - src/rwip/policies
       - src/rwip/plant
-      - src/rwip/ocp
+      - src/rwip/policies
+      - src/rwip/casadi_build.py
+      - src/rwip/criteria.py
       - src/rwip/data/shards.py
       - src/rwip/data/trajectories.py
+      - src/rwip/ocp/__init__.py
+      - src/rwip/ocp/base.py
+      - src/rwip/ocp/compiled.py
+      - src/rwip/ocp/guess.py
+      - src/rwip/ocp/naive.py
+      - src/rwip/ocp/problem.py
+      - src/rwip/ocp/solver.py
+      - src/rwip/ocp/transcription.py
       - src/rwip/stages/robustness.py
     params: [evaluate, ocp, plant, sampling, robustness]
     outs:
@@ -286,13 +381,29 @@ stages:
       - data/identify/plant.yaml
       - models/fnn_nominal
       - models/lstm_robust
-      - src/rwip/rig
-      - src/rwip/plant
-      - src/rwip/policies
-      - src/rwip/criteria.py
-      - src/rwip/thesis.py
       - src/rwip/report/thesis_values.yaml
+      - src/rwip/plant
+      - src/rwip/casadi_build.py
+      - src/rwip/criteria.py
+      - src/rwip/data/episodes.py
+      - src/rwip/policies/__init__.py
+      - src/rwip/policies/base.py
+      - src/rwip/policies/builtin.py
+      - src/rwip/policies/exported.py
+      - src/rwip/policies/networks.py
+      - src/rwip/policies/neural.py
+      - src/rwip/policies/replay.py
+      - src/rwip/rig/__init__.py
+      - src/rwip/rig/base.py
+      - src/rwip/rig/daq.py
+      - src/rwip/rig/episode.py
+      - src/rwip/rig/safety.py
+      - src/rwip/rig/session.py
+      - src/rwip/rig/trials.py
+      - src/rwip/rig/twin.py
+      - src/rwip/rig/watchdog.py
       - src/rwip/stages/rig_trials.py
+      - src/rwip/thesis.py
     params: [plant, rig, ocp.Q, ocp.R, ocp.dt, evaluate.success, evaluate.roles]
     outs:
       - data/rig_trials/logs
@@ -333,12 +444,22 @@ stages:
       - data/rig_trials/table_4_5.json
       - data/rig_trials/table_4_6.json
       - data/rig_trials/figures
+      - src/rwip/plant
       - src/rwip/report
-      - src/rwip/thesis.py
-      - src/rwip/criteria.py           # its docstring is the cost definition in Methods
-      - src/rwip/evaluation/stats.py
+      - src/rwip/casadi_build.py
+      - src/rwip/criteria.py
+      - src/rwip/data/trajectories.py
+      - src/rwip/evaluation/__init__.py
+      - src/rwip/evaluation/data.py
       - src/rwip/evaluation/figures.py
+      - src/rwip/evaluation/rollout.py
+      - src/rwip/evaluation/stats.py
+      - src/rwip/policies/__init__.py
+      - src/rwip/policies/base.py
+      - src/rwip/policies/builtin.py
+      - src/rwip/policies/replay.py
       - src/rwip/stages/report.py
+      - src/rwip/thesis.py
     # Only what the text quotes; training hyper-parameters reach it through the models.
     params:
       - plant.params

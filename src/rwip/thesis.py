@@ -13,6 +13,10 @@ import yaml
 #: ``src/rwip/report/thesis_values.yaml``.
 THESIS_VALUES = Path(__file__).resolve().parent / "report" / "thesis_values.yaml"
 
+#: Roles of ``evaluate.roles`` that the thesis's rig tables have columns for, and the
+#: thesis's figure numbers of their trials (4-10..4-13 and 4-14..4-17 for 0..300 g).
+THESIS_ROLES = ("nominal_nn", "robust_nn")
+
 
 @functools.lru_cache(maxsize=1)
 def thesis_values() -> dict[str, Any]:

@@ -9,13 +9,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from rwip.config import compose
+from rwip.config import compose, load_plant_params
 from rwip.config.load import compose_dict
 from rwip.data.shards import ShardStore, shard_ranges
 from rwip.data.split import TEST_META, TEST_STEPS, TRAIN_META, TRAIN_STEPS
 from rwip.data.trajectories import PARAM_COLUMNS, X0_COLUMNS, read_parquet
-from rwip.errors import ConfigError
-from rwip.errors import DataError
+from rwip.errors import ConfigError, DataError
 from rwip.ocp import OcpProblem
 from rwip.ocp.generate import GenerateSpec, generate_set, solver_settings
 from rwip.ocp.sampling import sample_trajectory
@@ -242,7 +241,8 @@ def test_the_stage_resumes_from_its_work_folder_after_dvc_deleted_the_outputs(tm
     raw = compose_dict(SMALL + ["key=perturbed", "parallel.n_workers=1"])
     paths = Paths(read_root=tmp_path, write_root=tmp_path)
     work = paths.work("generate", "perturbed")
-    spec = generate_stage.generate_spec(compose(SMALL), paths, "perturbed")  # what the stage solves
+    cfg = compose(SMALL)
+    spec = GenerateSpec.from_config(cfg, load_plant_params(cfg, paths), "perturbed")  # what the stage solves
     generate_set(spec, ShardStore(work), max_shards=1, progress=False)  # the killed run
     assert not (tmp_path / "data/ocp/perturbed").exists()
     gm = execute("generate", generate_stage.run, raw, paths, metrics_dir=lambda c: c.paths.ocp(c.key, write=True))

@@ -20,6 +20,7 @@ import pandas as pd
 
 from rwip.data.shards import ShardStore, shard_ranges
 from rwip.data.trajectories import PARAM_COLUMNS, X0_COLUMNS, steps_frame
+from rwip.errors import ConfigError
 from rwip.ocp.problem import OcpProblem, WindowBox
 from rwip.ocp.sampling import Sample, sample_set
 from rwip.ocp.solver import cached_solver
@@ -105,6 +106,24 @@ class GenerateSpec:
     nominal: PlantParams
     holder_height: float
     box: WindowBox | None = None
+
+    @classmethod
+    def from_config(cls, cfg: Any, nominal: PlantParams, name: str | None) -> "GenerateSpec":
+        """The spec of set ``name`` (the stage key) for a validated configuration.
+
+        Raises
+        ------
+        ConfigError
+            ``name`` is not a set of ``sampling.sets``.
+        """
+        sets = cfg.sampling.sets
+        if name is None or name not in sets:
+            raise ConfigError("key", f"must name a set of sampling.sets ({', '.join(sorted(sets))}), got {name!r}")
+        return cls(
+            set_name=name, n=sets[name].n, shard_size=cfg.sampling.shard_size,
+            problem=OcpProblem.from_config(cfg.ocp), solver=solver_settings(cfg.ocp), sampling=cfg.sampling,
+            nominal=nominal, holder_height=cfg.plant.mass_holder_height, box=expert_box(cfg),
+        )
 
     def manifest(self) -> dict[str, Any]:
         """What the shards depend on (not the worker count, not the scheduler)."""

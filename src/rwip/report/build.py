@@ -20,7 +20,7 @@ from rwip.report.inputs import Inputs
 from rwip.report.methods import errata_text, methods_text
 from rwip.report.published import Published, load_published
 from rwip.report.render import Figure, Section, write_report
-from rwip.rig.trials import THESIS_ROLES
+from rwip.thesis import THESIS_ROLES
 from rwip.tracking import git_commit, params_hash
 
 log = logging.getLogger(__name__)

@@ -25,9 +25,9 @@ import numpy as np
 import pandas as pd
 
 from rwip import thesis
+from rwip.thesis import THESIS_ROLES
 from rwip.config.schema import RwipConfig, SuccessCriterion
-from rwip.criteria import is_success, window_length
-from rwip.criteria import trajectory_cost
+from rwip.criteria import is_success, trajectory_cost, window_length
 from rwip.data.episodes import EpisodeLog, read_episode
 from rwip.errors import ConfigError
 from rwip.paths import Paths
@@ -40,9 +40,6 @@ from rwip.rig.safety import SafeRig
 
 log = logging.getLogger(__name__)
 
-#: Roles of ``evaluate.roles`` that the thesis's rig tables have columns for, and the
-#: thesis's figure numbers of their trials (4-10..4-13 and 4-14..4-17 for 0..300 g).
-THESIS_ROLES = ("nominal_nn", "robust_nn")
 
 
 def thesis_roles(cfg: RwipConfig) -> dict[str, str]:

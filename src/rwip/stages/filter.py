@@ -15,13 +15,14 @@ from typing import Any
 
 import numpy as np
 
+from rwip.config import load_plant_params
 from rwip.data.filtering import apply_rules, settled
 from rwip.data.shards import ShardStore
 from rwip.data.split import split_ids, write_clean
 from rwip.data.trajectories import read_parquet, to_arrays
 from rwip.errors import DataError
+from rwip.ocp.generate import GenerateSpec
 from rwip.stages._app import StageContext, launch
-from rwip.stages.generate import generate_spec, set_name
 
 log = logging.getLogger("rwip.filter")
 
@@ -36,10 +37,11 @@ def thesis_kept(name: str) -> tuple[int, int] | None:
 
 def run(ctx: StageContext) -> dict[str, Any]:
     cfg = ctx.cfg
-    name = set_name(ctx)
+    spec = GenerateSpec.from_config(cfg, load_plant_params(cfg, ctx.paths), ctx.key)
+    name = spec.set_name
     store = ShardStore(ctx.paths.ocp(name))
     # Shards written by hand with other settings must not pass as this configuration's.
-    store.check_manifest(generate_spec(cfg, ctx.paths, name).manifest(), f"the generate stage (dvc repro generate@{name})")
+    store.check_manifest(spec.manifest(), f"the generate stage (dvc repro generate@{name})")
     n = cfg.sampling.sets[name].n
     meta = store.read_meta(expect_n=n)
     n_samples = cfg.ocp.n_steps + 1

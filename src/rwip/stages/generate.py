@@ -20,9 +20,8 @@ from typing import Any
 
 from rwip.config import load_plant_params
 from rwip.data.shards import ShardStore
-from rwip.errors import ConfigError
-from rwip.ocp import OcpProblem, build_solver
-from rwip.ocp.generate import GenerateSpec, expert_box, generate_set, solver_settings
+from rwip.ocp import build_solver
+from rwip.ocp.generate import GenerateSpec, generate_set
 from rwip.parallel import dask_client
 from rwip.stages._app import StageContext, launch
 from rwip.staging import adopt, discard, publish
@@ -33,28 +32,10 @@ log = logging.getLogger("rwip.generate")
 THESIS_TOTAL = 23000
 
 
-def set_name(ctx: StageContext) -> str:
-    """The stage key, checked against ``sampling.sets``."""
-    key = ctx.key
-    sets = ctx.cfg.sampling.sets
-    if key is None or key not in sets:
-        raise ConfigError("key", f"must name a set of sampling.sets ({', '.join(sorted(sets))}), got {key!r}")
-    return key
-
-
-def generate_spec(cfg: Any, paths: Any, name: str) -> GenerateSpec:
-    """What set ``name``'s shards depend on, for a validated configuration."""
-    return GenerateSpec(
-        set_name=name, n=cfg.sampling.sets[name].n, shard_size=cfg.sampling.shard_size,
-        problem=OcpProblem.from_config(cfg.ocp), solver=solver_settings(cfg.ocp), sampling=cfg.sampling,
-        nominal=load_plant_params(cfg, paths), holder_height=cfg.plant.mass_holder_height, box=expert_box(cfg),
-    )
-
-
 def run(ctx: StageContext) -> dict[str, Any]:
     cfg = ctx.cfg
-    name = set_name(ctx)
-    spec = generate_spec(cfg, ctx.paths, name)
+    spec = GenerateSpec.from_config(cfg, load_plant_params(cfg, ctx.paths), ctx.key)
+    name = spec.set_name
     problem, settings = spec.problem, spec.solver
     t0 = time.perf_counter()
     # Build (and compile, on a cold cache) here first, so the workers only load the
