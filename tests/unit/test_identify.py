@@ -85,7 +85,7 @@ def test_spindown_fit_on_an_exact_exponential():
     phi = np.concatenate([[0.0], np.cumsum(w[:-1] * dt)])
     i1 = np.r_[np.full(pulse, 1.0), np.zeros(len(t) - pulse)]
     frame = pd.DataFrame({"i1": i1, "i2": 0.0, "enc_phi1": phi, "enc_phi2": 0.0})
-    fit = fit_spindown(EpisodeLog(frame, {"period": dt, "record": "synthetic"}), 0, inertia)
+    fit = fit_spindown(EpisodeLog(frame, {"period": dt, "record": "synthetic"}), 0, inertia, 0.0)
     assert fit.b_w == pytest.approx(b, rel=1e-6)
     assert fit.rms < 1e-9
 
@@ -94,10 +94,10 @@ def test_identify_rejects_bad_records(conf_records):
     _, cfg, rc, recs, _ = conf_records
     cad = cfg.plant.params.to_params()
     with pytest.raises(ValueError, match="missing identification record.*spindown_w2"):
-        identify({k: v for k, v in recs.items() if k != "spindown_w2"}, cad)
+        identify({k: v for k, v in recs.items() if k != "spindown_w2"}, cad, 0.0)
     driven = dataclasses.replace(recs["free_theta1"], frame=recs["spindown_w1"].frame, meta=recs["free_theta1"].meta)
     with pytest.raises(ValueError, match="not a free response"):
-        identify({**recs, "free_theta1": driven}, cad)
+        identify({**recs, "free_theta1": driven}, cad, 0.0)
 
 
 def test_resume_keeps_finished_records(tmp_path):

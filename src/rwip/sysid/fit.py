@@ -209,7 +209,7 @@ class SpindownFit:
     rms: float
 
 
-def fit_spindown(record: EpisodeLog, wheel: int, spin_inertia: float, min_speed: float = 0.0) -> SpindownFit:
+def fit_spindown(record: EpisodeLog, wheel: int, spin_inertia: float, min_speed: float) -> SpindownFit:
     """Fit ``ω(t) = ω0 exp(−b_w t / I_n)`` to a spin-down record.
 
     Parameters
@@ -285,7 +285,7 @@ class Identification:
         return out
 
 
-def identify(records: dict[str, EpisodeLog], base: PlantParams, min_speed: float = 0.0) -> Identification:
+def identify(records: dict[str, EpisodeLog], base: PlantParams, min_speed: float) -> Identification:
     """Fit the free responses and spin-downs of ``records`` (names of :data:`FREE_RECORDS`,
     :data:`SPIN_RECORDS`) on top of the CAD plant ``base``.
 
