@@ -25,6 +25,7 @@ stages:
       - src/rwip/config/load.py
       - src/rwip/config/rig.py
       - src/rwip/config/schema.py
+      - src/rwip/config/training.py
       - src/rwip/criteria.py
       - src/rwip/data/shards.py
       - src/rwip/data/trajectories.py

@@ -30,3 +30,18 @@ def interval(v: list[float]) -> list[float]:
 def location(loc: tuple[Any, ...]) -> str:
     """A pydantic error location as the dotted configuration key."""
     return ".".join(str(p) for p in loc if not str(p).startswith("function-after"))
+
+
+#: What the rig and the physics allow a perturbation to be: the mass holder takes at most
+#: 20 weights of 50 g (1 kg ≈ 0.67 m_p); springs from a tenth to twice their stiffness;
+#: joint friction up to five times; spring rest angles within ±0.2 rad.
+PERTURBATION_BOUNDS = {"mass_frac": (0.0, 0.7), "spring_scale": (0.1, 2.0), "friction_scale": (0.0, 5.0),
+                       "rest_offset": (-0.2, 0.2)}
+
+
+def bounded(section: str, key: str, values: list[float]) -> None:
+    """Every value of ``section.key`` within :data:`PERTURBATION_BOUNDS`."""
+    lo, hi = PERTURBATION_BOUNDS[key]
+    bad = [v for v in values if not lo <= v <= hi]
+    if bad:
+        raise ValueError(f"{section}.{key}: values must lie in [{lo}, {hi}] (got {bad})")

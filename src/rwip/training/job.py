@@ -29,7 +29,8 @@ import numpy as np
 import torch
 import yaml
 
-from rwip.config.schema import RwipConfig, TrainJob
+from rwip.config.schema import RwipConfig
+from rwip.config.training import TrainJob
 from rwip.data.windows import SequenceSet, WindowSet, split_by_trajectory
 from rwip.errors import ConfigError
 from rwip.evaluation.rollout import RolloutSettings

@@ -55,7 +55,7 @@ EVAL_BATCH = 16384
 
 @dataclass
 class FitSettings:
-    """What the loop needs of ``train`` (see :class:`rwip.config.schema.TrainSection`).
+    """What the loop needs of ``train`` (see :class:`rwip.config.training.TrainSection`).
 
     The fields that have a configuration key have no default here: ``conf/`` is the one
     place their defaults live. Build from a validated configuration with

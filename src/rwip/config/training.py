@@ -1,0 +1,108 @@
+"""Schema of the networks (``conf/model/``) and their training (``conf/train/``):
+architectures, the imitation fit, the epoch selection and the closed-loop aggregation."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field, field_validator, model_validator
+
+from rwip.config.base import Section, bounded, interval
+
+
+# --------------------------------------------------------------------- model
+class FnnArch(Section):
+    hidden: list[int] = Field(min_length=1)
+    activation: Literal["relu", "tanh", "elu"]
+
+
+class RecurrentArch(Section):
+    hidden: int = Field(ge=1)
+    layers: int = Field(ge=1)
+    head: list[int]
+    dropout: float = Field(ge=0, lt=1)
+    window: int = Field(ge=1, description="steps per input window (mode=window only)")
+    with_currents: bool
+    mode: Literal["stateful", "window"] = Field(
+        description="stateful: carry (h, c) across control steps; window: re-run W steps each step")
+    chunk: int = Field(ge=0, description="mode=stateful training: truncated-BPTT chunk in steps, state "
+                       "carried across a trajectory's chunks; 0 = whole trajectories")
+
+
+class ModelSection(Section):
+    fnn: FnnArch
+    rnn: RecurrentArch
+    lstm: RecurrentArch
+
+
+# --------------------------------------------------------------------- train
+class TrainJob(Section):
+    arch: Literal["fnn", "rnn", "lstm"]
+    nominal: int = Field(ge=0, description="first n trajectories of data/clean/nominal/train.parquet")
+    perturbed: int = Field(ge=0, description="first n trajectories of data/clean/perturbed/train.parquet")
+    aggregate: bool = Field(description="closed-loop data aggregation (train.aggregate) after the first fit")
+
+    @model_validator(mode="after")
+    def _enough(self) -> "TrainJob":
+        if self.nominal + self.perturbed < 2:
+            raise ValueError("nominal + perturbed must be >= 2 (train and validation are split by trajectory)")
+        return self
+
+
+class SelectSection(Section):
+    """Which epoch's weights become the model (see :mod:`rwip.training.selection`)."""
+
+    by: Literal["val_loss", "closed_loop"] = Field(
+        description="val_loss: lowest teacher-forced MSE; closed_loop: highest success rate of the "
+                    "network in closed loop from the validation trajectories' initial states")
+    every: int = Field(ge=1, description="epochs between closed-loop checks (closed_loop)")
+    n_traj: int = Field(ge=0, description="validation trajectories rolled out per check; 0: all")
+    patience: int = Field(ge=0, description="stop after this many epochs without a better checkpoint; 0: never")
+
+
+class AggregatePlants(Section):
+    """Domain randomisation: the plants (and sensing) of the aggregation rollouts."""
+
+    mass_frac: list[float]
+    spring_scale: list[float]
+    friction_scale: list[float]
+    rest_offset: list[float] = Field(description="rad, each spring rest angle uniform in it")
+    sensor_noise: float = Field(ge=0, le=1.0, description="rms of the noise added to the measured rates, rad/s")
+    delay_steps: int = Field(ge=0, le=1, description="0, or 1: the current applied one control period late")
+
+    _check = field_validator("mass_frac", "spring_scale", "friction_scale", "rest_offset")(
+        classmethod(lambda cls, v: interval(v)))
+
+    @model_validator(mode="after")
+    def _ranges(self) -> "AggregatePlants":
+        for key in ("mass_frac", "spring_scale", "friction_scale", "rest_offset"):
+            bounded("train.aggregate.plants", key, getattr(self, key))
+        return self
+
+
+class AggregateSection(Section):
+    """Closed-loop data aggregation (see :mod:`rwip.training.aggregate`)."""
+
+    rounds: int = Field(ge=0, le=20, description="roll out, label, fine-tune; 0: off")
+    rollouts: int = Field(ge=1, description="closed-loop rollouts per round")
+    label_every: int = Field(ge=1, description="control steps between expert labels along a rollout")
+    epochs: int = Field(ge=1, description="fine-tuning epochs after each round")
+    shard_size: int = Field(ge=1, description="rollouts per Parquet shard (and per Dask task)")
+    seed: int = Field(ge=0)
+    plants: AggregatePlants
+
+
+class TrainSection(Section):
+    optimizer: Literal["rmsprop", "adam", "sgd"]
+    lr: float = Field(gt=0, lt=1)
+    epochs: int = Field(ge=1)
+    batch_size: int = Field(ge=1)
+    val_fraction: float = Field(gt=0, lt=1)
+    seed: int = Field(ge=0)
+    device: Literal["auto", "cpu", "cuda"]
+    num_threads: int = Field(ge=0, description="torch CPU threads; 0: torch's default")
+    drop_final: float = Field(ge=0, description="s at the end of every trajectory left out of the imitation "
+                                                "loss (the finite horizon's end arcs); 0: none")
+    select: SelectSection
+    aggregate: AggregateSection
+    jobs: dict[str, TrainJob] = Field(min_length=1)
