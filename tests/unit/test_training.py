@@ -14,8 +14,7 @@ from rwip.config import compose
 from rwip.config.load import compose_dict
 from rwip.data.trajectories import read_parquet, write_parquet
 from rwip.data.windows import SequenceSet, WindowSet, split_by_trajectory
-from rwip.errors import ConfigError
-from rwip.errors import DataError
+from rwip.errors import ConfigError, DataError
 from rwip.paths import Paths
 from rwip.policies.exported import load_policy
 from rwip.training import FitSettings, build_network, evaluate_loss, fit, train_job

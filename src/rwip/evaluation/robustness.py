@@ -33,8 +33,7 @@ import pandas as pd
 
 from rwip.criteria import settling_margin
 from rwip.data.trajectories import write_parquet
-from rwip.errors import ConfigError
-from rwip.errors import DataError
+from rwip.errors import ConfigError, DataError
 from rwip.evaluation.ceiling import VERDICTS
 from rwip.evaluation.policies import PolicyFactory, policy_specs
 from rwip.evaluation.protocols import KEY_COLUMNS, StateGroup, all_groups

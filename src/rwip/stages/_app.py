@@ -12,8 +12,7 @@ from typing import Any, Callable
 
 from rwip import interrupts
 from rwip.config.schema import RwipConfig, validate
-from rwip.errors import ConfigError
-from rwip.errors import DataError
+from rwip.errors import ConfigError, DataError
 from rwip.interrupts import Interrupted
 from rwip.paths import Paths, project_root
 from rwip.tracking import Tracker
