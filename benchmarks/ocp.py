@@ -46,7 +46,7 @@ from rwip.ocp.generate import GenerateSpec, generate_set  # noqa: E402
 from rwip.ocp.sampling import sample_trajectory  # noqa: E402
 from rwip.ocp.solver import IpoptSolver, cached_solver  # noqa: E402
 from rwip.parallel import dask_client  # noqa: E402
-from rwip.ocp.generate import solver_settings  # noqa: E402
+from rwip.ocp.solver import solver_settings  # noqa: E402
 
 
 def _warm(problem, settings) -> None:

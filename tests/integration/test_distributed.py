@@ -18,7 +18,8 @@ import pytest
 from rwip.config import compose
 from rwip.data.shards import ShardStore
 from rwip.ocp import OcpProblem
-from rwip.ocp.generate import GenerateSpec, generate_set, solver_settings
+from rwip.ocp.generate import GenerateSpec, generate_set
+from rwip.ocp.solver import solver_settings
 from rwip.parallel import SINGLE_THREAD_ENV, dask_client
 
 pytestmark = pytest.mark.integration

@@ -16,7 +16,8 @@ from rwip.data.split import TEST_META, TEST_STEPS, TRAIN_META, TRAIN_STEPS
 from rwip.data.trajectories import PARAM_COLUMNS, X0_COLUMNS, read_parquet
 from rwip.errors import ConfigError, DataError
 from rwip.ocp import OcpProblem
-from rwip.ocp.generate import GenerateSpec, generate_set, solver_settings
+from rwip.ocp.generate import GenerateSpec, generate_set
+from rwip.ocp.solver import solver_settings
 from rwip.ocp.sampling import sample_trajectory
 from rwip.paths import Paths
 from rwip.stages import filter as filter_stage

@@ -52,7 +52,7 @@ from rwip.data.trajectories import PARAM_COLUMNS, X0_COLUMNS, steps_frame
 from rwip.errors import ConfigError
 from rwip.evaluation.protocols import KEY_COLUMNS, StateGroup
 from rwip.ocp.problem import OcpProblem, WindowBox
-from rwip.ocp.solver import cached_solver
+from rwip.ocp.solver import cached_solver, solver_settings
 from rwip.parallel import map_tasks
 
 log = logging.getLogger(__name__)
@@ -128,8 +128,7 @@ def ceiling_spec(cfg: Any, groups: list[StateGroup]) -> CeilingSpec:
     c = cfg.robustness.ceiling
     crit = cfg.evaluate.success
     ocp = cfg.ocp
-    settings = {"solver": ocp.solver, "tol": ocp.tol, "max_iter": ocp.max_iter, "max_cpu_time": c.max_cpu_time,
-                "compile": ocp.compile, "guess": ocp.guess, "fallback": ocp.fallback}
+    settings = solver_settings(ocp, max_cpu_time=c.max_cpu_time)
     if settings["solver"] == "opti_naive":
         raise ConfigError("ocp.solver", "the ceiling needs ipopt_gn, ipopt_exact or sqp_hpipm (opti_naive, the "
                           "benchmark baseline, takes no window box)")

@@ -23,7 +23,7 @@ from rwip.data.trajectories import PARAM_COLUMNS, X0_COLUMNS, steps_frame
 from rwip.errors import ConfigError
 from rwip.ocp.problem import OcpProblem, WindowBox
 from rwip.ocp.sampling import Sample, sample_set
-from rwip.ocp.solver import cached_solver
+from rwip.ocp.solver import cached_solver, solver_settings
 from rwip.parallel import map_tasks
 from rwip.plant import PlantParams
 
@@ -38,14 +38,6 @@ META_COLUMNS: tuple[str, ...] = (
 
 #: Largest shooting gap or bound violation of a boxed solution that is used as one.
 BOX_GAP_TOL = 1e-5
-
-
-def solver_settings(ocp: Any, **override: Any) -> dict[str, Any]:
-    """The solver settings of ``cfg.ocp`` as plain data (shipped to Dask workers)."""
-    settings = {"solver": ocp.solver, "tol": ocp.tol, "max_iter": ocp.max_iter, "max_cpu_time": ocp.max_cpu_time,
-                "compile": ocp.compile, "guess": ocp.guess, "fallback": ocp.fallback}
-    settings.update(override)
-    return settings
 
 
 def expert_box(cfg: Any) -> WindowBox | None:

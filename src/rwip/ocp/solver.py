@@ -244,6 +244,14 @@ class _WholeSolve:
         return r.x, r.u, r.status, r.success, r.iterations
 
 
+def solver_settings(ocp: Any, **override: Any) -> dict[str, Any]:
+    """The solver settings (:data:`SETTINGS`) of ``cfg.ocp`` as plain data
+    (shipped to Dask workers, and part of the shards' manifests), with ``override``."""
+    settings = {k: getattr(ocp, k) for k in SETTINGS}
+    settings.update(override)
+    return settings
+
+
 def _settings(ocp: Any | None, overrides: dict[str, Any]) -> dict[str, Any]:
     """The :data:`SETTINGS` of ``ocp`` with ``overrides``; no defaults (conf/ocp holds them)."""
     base = {} if ocp is None else {k: getattr(ocp, k) for k in SETTINGS}

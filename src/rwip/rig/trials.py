@@ -25,7 +25,6 @@ import numpy as np
 import pandas as pd
 
 from rwip import thesis
-from rwip.thesis import THESIS_ROLES
 from rwip.config.schema import RwipConfig, SuccessCriterion
 from rwip.criteria import is_success, trajectory_cost, window_length
 from rwip.data.episodes import EpisodeLog, read_episode
@@ -37,9 +36,9 @@ from rwip.policies.builtin import STANDALONE, BuiltinPolicies
 from rwip.rig.base import StateEstimator
 from rwip.rig.episode import FINAL_REASONS, run_episode
 from rwip.rig.safety import SafeRig
+from rwip.thesis import THESIS_ROLES
 
 log = logging.getLogger(__name__)
-
 
 
 def thesis_roles(cfg: RwipConfig) -> dict[str, str]:
@@ -299,5 +298,4 @@ def plot_trials(results: pd.DataFrame, folder: Path, out: Path, policies: list[s
 __all__ = [
     "initial_positions", "trial_success", "build_policy", "run_trials", "summarize_trial", "table_4_5",
     "table_4_6", "plot_trials", "figure_name", "trial_log_path", "folder_hash", "thesis_roles",
-    "THESIS_ROLES",
 ]

@@ -56,9 +56,9 @@ from rwip.data.shards import ShardStore, shard_ranges
 from rwip.data.trajectories import PARAM_COLUMNS, X0_COLUMNS, params_from_meta
 from rwip.errors import DataError
 from rwip.evaluation.rollout import RolloutSettings, rollout
-from rwip.ocp.generate import expert_box, solve_expert, solver_settings
+from rwip.ocp.generate import expert_box, solve_expert
+from rwip.ocp.solver import cached_solver, solver_settings
 from rwip.ocp.problem import OcpProblem, WindowBox
-from rwip.ocp.solver import cached_solver
 from rwip.parallel import map_tasks
 from rwip.plant import PlantParams
 from rwip.plant.model import STATE_NAMES
