@@ -155,6 +155,7 @@ train:
       - 0.0
       sensor_noise: 0.0
       delay_steps: 0
+  parallel_jobs: 2
   jobs:
     fnn_nominal:
       arch: fnn

@@ -35,6 +35,10 @@ aggregate:               # closed-loop data aggregation (DAgger) of the jobs wit
     rest_offset: [0.0, 0.0]   # rad, theta1_0 and theta2_0 each uniform in it (the twin's: 0.004, -0.007)
     sensor_noise: 0.0         # rad/s rms on the measured rates (the twin's gyro: 0.01)
     delay_steps: 0            # 1: the current acts one control period late, as on the twin
+parallel_jobs: 2         # jobs trained at once: the first train stage that runs also trains the other
+                         # out-of-date jobs, each in its own process and work folder, and their stages then
+                         # only export (rwip.training.concurrent; the same weights as one at a time, tested).
+                         # 1: one job per stage, one after another
 jobs:
   fnn_nominal: {arch: fnn, nominal: 4800, perturbed: 0, aggregate: false}
   rnn_nominal: {arch: rnn, nominal: 4800, perturbed: 0, aggregate: false}

@@ -159,12 +159,14 @@ def large_files(limit: int = 400) -> list[tuple[str, int]]:
 
 
 #: Modules that decide where and whether a stage runs, not what it computes: errors, paths
-#: and work folders, interrupt deferral, MLflow, the Dask client, the stage wrapper, and the
+#: and work folders, interrupt deferral, MLflow, the Dask client, the stage wrapper, the
+#: scheduler that trains sibling jobs ahead on the other core (it runs the same code), and the
 #: configuration's validation (it holds no default and changes no value: conf/ does,
 #: through params.yaml, which every stage's ``params`` track; tests/unit/test_config.py).
 #: Listing them would re-run the whole pipeline for an edit that cannot change a number.
 INFRASTRUCTURE = ("rwip.errors", "rwip.paths", "rwip.staging", "rwip.interrupts", "rwip.tracking",
-                  "rwip.parallel", "rwip.workspace", "rwip.benchmarking", "rwip.stages._app", "rwip.config")
+                  "rwip.parallel", "rwip.workspace", "rwip.benchmarking", "rwip.stages._app", "rwip.config",
+                  "rwip.training.concurrent")
 
 
 def _infrastructure(module: str) -> bool:

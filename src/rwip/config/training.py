@@ -105,4 +105,6 @@ class TrainSection(Section):
                                                 "loss (the finite horizon's end arcs); 0: none")
     select: SelectSection
     aggregate: AggregateSection
+    parallel_jobs: int = Field(ge=1, description="jobs of train.jobs trained at once by the first train stage "
+                                                 "that runs (rwip.training.concurrent); 1: one at a time")
     jobs: dict[str, TrainJob] = Field(min_length=1)

@@ -50,6 +50,9 @@ log = logging.getLogger(__name__)
 CURVE_CSV = "curve.csv"
 CONFIG_YAML = "config.yaml"
 CHECKPOINT = "checkpoint.pt"
+#: Written into the work folder by a finished training ahead (rwip.training.concurrent):
+#: the model identity it trained; removed whenever the work folder is trained again.
+AHEAD_DONE = "ahead.json"
 SETS = ("nominal", "perturbed")
 
 
@@ -117,15 +120,18 @@ class JobFolders:
     agg_work: Path
 
     @classmethod
-    def prepare(cls, paths: Paths, name: str) -> "JobFolders":
-        """Create the model and work folders and adopt resume state left by older layouts."""
+    def prepare(cls, paths: Paths, name: str, outputs: bool = True) -> "JobFolders":
+        """Create the work folder and, with ``outputs``, the model folder, adopting resume
+        state left there by older layouts. Without ``outputs`` (a job trained ahead of its
+        stage) the declared outputs are left alone."""
         out = paths.model(name, write=True)
-        out.mkdir(parents=True, exist_ok=True)
         work = paths.work("train", name)
         work.mkdir(parents=True, exist_ok=True)
         folders = cls(out, work, paths.aggregate(name, write=True), work / "aggregate")
-        adopt(out / CHECKPOINT, work / CHECKPOINT)  # a model folder from before work folders
-        adopt(folders.agg_out, folders.agg_work)
+        if outputs:
+            out.mkdir(parents=True, exist_ok=True)
+            adopt(out / CHECKPOINT, work / CHECKPOINT)  # a model folder from before work folders
+            adopt(folders.agg_out, folders.agg_work)
         return folders
 
 
@@ -195,7 +201,7 @@ def resume_identity(cfg: RwipConfig, job: TrainJob, net: PolicyNet, data: Imitat
         # The aggregation rounds come after the first fit and have identities of their own:
         # changing them must not restart it (measured: rounds 2 -> 1 retrained from scratch).
         "train": tc.model_dump(exclude={"epochs": True, "device": True, "num_threads": True, "jobs": True,
-                                        "select": {"patience"}, "aggregate": True}),
+                                        "select": {"patience"}, "aggregate": True, "parallel_jobs": True}),
         "device_type": device.type,
     }
     if net.mode == "stateful":
@@ -204,6 +210,33 @@ def resume_identity(cfg: RwipConfig, job: TrainJob, net: PolicyNet, data: Imitat
         # The checks' scores are in the checkpoint's history: a resume must score alike.
         identity["closed_loop"] = repr(rollout_settings)
     return identity
+
+
+def model_identity(cfg: RwipConfig, job: TrainJob, identity: dict[str, Any]) -> str:
+    """The hash of everything the finished model depends on: the resume identity plus what
+    says when to stop (epochs, patience), the thread count and, for an aggregating job,
+    the rounds' settings.
+
+    Recorded in ``policy.json`` (``trained.identity``), it tells whether a model folder is
+    what this configuration would train (:mod:`rwip.training.concurrent`).
+    """
+    tc = cfg.train
+    full = {"resume": identity, "epochs": tc.epochs, "patience": tc.select.patience, "num_threads": tc.num_threads}
+    if job.aggregate and tc.aggregate.rounds > 0:
+        full["aggregate"] = tc.aggregate.model_dump()
+    return params_hash(full)
+
+
+def job_identity(cfg: RwipConfig, name: str, paths: Paths) -> str:
+    """:func:`model_identity` of job ``name`` without training: its data are read (their
+    fingerprint), its network built, nothing written."""
+    job = job_of(cfg, name)
+    device = resolve_device(cfg.train.device)
+    net = build_network(cfg, job.arch)
+    data = load_job_data({s: paths.clean(s) for s in SETS}, {"nominal": job.nominal, "perturbed": job.perturbed})
+    settings = FitSettings.from_config(cfg, job.arch)
+    rollout_settings = RolloutSettings.from_config(cfg) if cfg.train.select.by == "closed_loop" else None
+    return model_identity(cfg, job, resume_identity(cfg, job, net, data, device, settings, rollout_settings))
 
 
 def epoch_logger(tracker: Tracker) -> Callable[[dict[str, float]], None]:
@@ -221,7 +254,8 @@ def run_rounds(cfg: RwipConfig, name: str, job: TrainJob, net: PolicyNet, first:
                on_epoch: Callable[[dict[str, float]], None]) -> tuple[FitResult, list[dict[str, Any]]]:
     """The aggregation rounds after the first fit (:func:`aggregate_and_finetune`) of a job
     with ``aggregate: true``, their metrics to MLflow; then ``rounds.json`` (an empty list
-    without aggregation: the folder is a stage output) published with the rounds' shards.
+    without aggregation) in the work folder, published with the rounds' shards by
+    :func:`train_job`.
 
     Returns the last fit's result (the first fit's without rounds) and the rounds' metrics.
     """
@@ -235,15 +269,15 @@ def run_rounds(cfg: RwipConfig, name: str, job: TrainJob, net: PolicyNet, first:
         for r in rounds:
             tracker.log_metrics({f"aggregate_{k}": v for k, v in r.items() if k != "round"}, step=r["round"])
     write_summary(folders.agg_work, rounds)
-    publish(folders.agg_work, folders.agg_out, keep=True, exclude=("*.pt", ".writer.lock"))
     return result, rounds
 
 
 def export_model(net: PolicyNet, result: FitResult, out: Path, name: str, selected_by: str, samples: JobData,
-                 data_id: str, raw: Mapping[str, Any] | None) -> tuple[dict[str, Any], float]:
+                 data_id: str, raw: Mapping[str, Any] | None, identity: str) -> tuple[dict[str, Any], float]:
     """Load the selected weights into ``net`` and write the policy files (``save_policy``,
-    with the training record in ``policy.json``; ``data_id``: the data's fingerprint) and
-    ``config.yaml``; RuntimeError if an exported flavour differs from PyTorch.
+    with the training record in ``policy.json``; ``data_id``: the data's fingerprint,
+    ``identity``: :func:`model_identity`) and ``config.yaml``; RuntimeError if an exported
+    flavour differs from PyTorch.
 
     Returns the policy's metadata and the export time, s.
     """
@@ -253,7 +287,7 @@ def export_model(net: PolicyNet, result: FitResult, out: Path, name: str, select
         "trained": {"job": name, "epochs": len(result.history), "best_epoch": result.best_epoch,
                     "selected_by": selected_by, "best_val_loss": result.best_val_loss,
                     "best_val_success": result.best_val_success, "n_traj_train": int(len(samples.train_rows)),
-                    "n_traj_val": int(len(samples.val_rows)), "data": data_id},
+                    "n_traj_val": int(len(samples.val_rows)), "data": data_id, "identity": identity},
     })
     export_s = time.perf_counter() - t0
     if raw is not None:
@@ -313,6 +347,56 @@ def job_metrics(arch: str, net: PolicyNet, selected_by: str, first: FitResult, r
     }
 
 
+@dataclass
+class FittedJob:
+    """A job's first fit and aggregation rounds, finished in its work folder (nothing
+    published yet): what :func:`train_job` exports."""
+
+    job: TrainJob
+    net: PolicyNet
+    device: torch.device
+    samples: JobData
+    folders: JobFolders
+    settings: FitSettings
+    identity: dict[str, Any]
+    first: FitResult
+    result: FitResult
+    rounds: list[dict[str, Any]]
+
+
+def fit_job(cfg: RwipConfig, name: str, paths: Paths, tracker: Tracker | None = None,
+            ahead: bool = False) -> FittedJob:
+    """The first fit and the aggregation rounds of job ``name``, resumed from and kept in
+    its work folder.
+
+    With ``ahead`` it touches no declared output: that is how
+    :mod:`rwip.training.concurrent` trains a job ahead of its own stage, which then
+    resumes the finished work and only exports it.
+    """
+    job = job_of(cfg, name)
+    tracker = tracker or Tracker(None)
+    if cfg.train.num_threads > 0:
+        torch.set_num_threads(cfg.train.num_threads)
+    device = resolve_device(cfg.train.device)
+    net = build_network(cfg, job.arch)
+    samples = prepare_data(cfg, job, paths, net, device)
+    folders = JobFolders.prepare(paths, name, outputs=not ahead)
+    # The work folder is about to change: a finished training ahead no longer describes it.
+    (folders.work / AHEAD_DONE).unlink(missing_ok=True)
+    settings = FitSettings.from_config(cfg, job.arch)
+    check, rollout_settings = closed_loop_check(cfg, samples.check_set)
+    identity = resume_identity(cfg, job, net, samples.data, device, settings, rollout_settings)
+    log.info("train@%s: %s on %d + %d trajectories (%d + %d samples), %s", name, job.arch, len(samples.train_rows),
+             len(samples.val_rows), len(samples.train), len(samples.val), device)
+
+    on_epoch = epoch_logger(tracker)
+    first = fit(net, samples.train, samples.val, settings, checkpoint=folders.work / CHECKPOINT,
+                config_hash=params_hash(identity), on_epoch=on_epoch, check=check)
+    result, rounds = run_rounds(cfg, name, job, net, first, samples, settings, check, identity, paths, folders,
+                                device, tracker, on_epoch)
+    return FittedJob(job, net, device, samples, folders, settings, identity, first, result, rounds)
+
+
 def train_job(
     cfg: RwipConfig,
     name: str,
@@ -343,27 +427,12 @@ def train_job(
     dict
         Metrics (losses in A², counts, throughput, export parity).
     """
-    job = job_of(cfg, name)
     tracker = tracker or Tracker(None)
-    if cfg.train.num_threads > 0:
-        torch.set_num_threads(cfg.train.num_threads)
-    device = resolve_device(cfg.train.device)
-    net = build_network(cfg, job.arch)
-    samples = prepare_data(cfg, job, paths, net, device)
-    folders = JobFolders.prepare(paths, name)
-    settings = FitSettings.from_config(cfg, job.arch)
-    check, rollout_settings = closed_loop_check(cfg, samples.check_set)
-    identity = resume_identity(cfg, job, net, samples.data, device, settings, rollout_settings)
-    log.info("train@%s: %s on %d + %d trajectories (%d + %d samples), %s", name, job.arch, len(samples.train_rows),
-             len(samples.val_rows), len(samples.train), len(samples.val), device)
+    j = fit_job(cfg, name, paths, tracker)
+    publish(j.folders.agg_work, j.folders.agg_out, keep=True, exclude=("*.pt", ".writer.lock"))
+    write_curve(j.folders.out / CURVE_CSV, j.result.history)
 
-    on_epoch = epoch_logger(tracker)
-    first = fit(net, samples.train, samples.val, settings, checkpoint=folders.work / CHECKPOINT,
-                config_hash=params_hash(identity), on_epoch=on_epoch, check=check)
-    result, rounds = run_rounds(cfg, name, job, net, first, samples, settings, check, identity, paths, folders,
-                                device, tracker, on_epoch)
-    write_curve(folders.out / CURVE_CSV, result.history)
-
-    meta, export_s = export_model(net, result, folders.out, name, settings.select, samples, identity["data"], raw)
-    register_model(tracker, net, samples.val, name, folders.out, device)
-    return job_metrics(job.arch, net, settings.select, first, result, rounds, samples, meta, export_s)
+    meta, export_s = export_model(j.net, j.result, j.folders.out, name, j.settings.select, j.samples,
+                                  j.identity["data"], raw, model_identity(cfg, j.job, j.identity))
+    register_model(tracker, j.net, j.samples.val, name, j.folders.out, j.device)
+    return job_metrics(j.job.arch, j.net, j.settings.select, j.first, j.result, j.rounds, j.samples, meta, export_s)

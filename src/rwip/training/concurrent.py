@@ -1,0 +1,194 @@
+"""Both cores for the independent trainings, with DVC's per-stage caching kept.
+
+DVC runs stages one after another, and a training runs best on one thread
+(``benchmarks/training.py``), so the three ``train@<job>`` stages would leave a core idle
+for most of an hour. Each job stays its own stage (its own deps, params, outputs and run
+cache entry); what changes is *when* its work happens:
+
+1. The first ``train@<job>`` stage that runs asks which of the other ``train.jobs`` are
+   out of date: their model folder is missing or records another
+   :func:`rwip.training.job.model_identity` than this configuration gives (the
+   identity of everything the finished model depends on; ``policy.json``,
+   ``trained.identity``), and no finished training ahead of that identity waits in
+   their work folder (``ahead.json``).
+2. It trains its own job and those siblings at once, ``train.parallel_jobs`` at a time,
+   longest first, each in its own process on its own work folder
+   (:func:`rwip.training.job.fit_job` with ``ahead``: checkpoints and aggregation rounds
+   only, no declared output touched).
+3. Its own job then resumes its finished checkpoint and exports, as does each sibling's
+   stage when DVC reaches it: the resume path every killed training already takes, so
+   the weights are bitwise those of the job trained alone (tested).
+
+A sibling trained ahead that DVC then does not run (``dvc repro train@fnn_nominal``
+alone, or a stage DVC restores from its run cache) costs its CPU time and nothing else:
+its finished checkpoint waits in its work folder for the next run that needs it.
+``train.parallel_jobs: 1`` turns the behaviour off. A training ahead that fails is
+logged (its log file is named) and left to its own stage, which then fails or succeeds
+on its own.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import pickle
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+from rwip.config.schema import RwipConfig
+from rwip.paths import Paths
+from rwip.training.job import AHEAD_DONE, fit_job, job_identity, model_identity
+
+log = logging.getLogger(__name__)
+
+#: Relative cost of one trajectory-epoch by architecture, for the longest-first order
+#: (1 / samples per second of the thesis networks, ``reports/benchmarks.md``, training).
+ARCH_COST = {"fnn": 1.0, "rnn": 4.0, "lstm": 8.0}
+#: The log of a job trained ahead, in its work folder.
+AHEAD_LOG = "ahead.log"
+
+
+def recorded_identity(paths: Paths, name: str) -> str | None:
+    """The ``trained.identity`` of ``models/<name>/policy.json``, None if there is none."""
+    meta = paths.model(name) / "policy.json"
+    try:
+        return json.loads(meta.read_text()).get("trained", {}).get("identity")
+    except (OSError, ValueError):
+        return None
+
+
+def ahead_identity(paths: Paths, name: str) -> str | None:
+    """The identity a finished training ahead left in the job's work folder, if any."""
+    try:
+        return json.loads((paths.work("train", name) / AHEAD_DONE).read_text()).get("identity")
+    except (OSError, ValueError):
+        return None
+
+
+def out_of_date(cfg: RwipConfig, paths: Paths, names: Sequence[str]) -> list[str]:
+    """The jobs of ``names`` with work to do: their model folder is not what ``cfg`` would
+    train, and no finished training ahead of that configuration waits in their work folder.
+
+    A job whose data cannot be read is left out: its own stage reports the problem.
+    """
+    stale = []
+    for name in names:
+        try:
+            current = job_identity(cfg, name, paths)
+        except Exception as exc:  # noqa: BLE001 - the job's own stage names the error
+            log.info("train ahead: %s skipped (%s)", name, exc)
+            continue
+        if current not in (recorded_identity(paths, name), ahead_identity(paths, name)):
+            stale.append(name)
+    return stale
+
+
+def expected_cost(cfg: RwipConfig, name: str) -> float:
+    """A job's relative training cost: trajectories × epochs × the architecture's cost."""
+    job = cfg.train.jobs[name]
+    return (job.nominal + job.perturbed) * cfg.train.epochs * ARCH_COST.get(job.arch, 1.0)
+
+
+def ahead_plan(cfg: RwipConfig, name: str, paths: Paths) -> list[str]:
+    """The jobs the stage of ``name`` trains at once, longest first (``name`` among them);
+    empty when there is nothing to share the cores with.
+
+    Only a stage that writes the project's own folders (a ``dvc repro``) plans: a run by
+    hand writes under its Hydra folder, where the siblings' stages never look.
+    """
+    if cfg.train.parallel_jobs <= 1 or paths.read_root != paths.write_root:
+        return []
+    siblings = out_of_date(cfg, paths, [j for j in cfg.train.jobs if j != name])
+    if not siblings:
+        return []
+    return sorted([*out_of_date(cfg, paths, [name]), *siblings], key=lambda j: expected_cost(cfg, j), reverse=True)
+
+
+def train_ahead(cfg: RwipConfig, names: Sequence[str], paths: Paths, workers: int,
+                poll_s: float = 0.5) -> dict[str, int]:
+    """Train ``names`` (first fit and rounds, :func:`rwip.training.job.fit_job` with
+    ``ahead``) in up to ``workers`` processes at once, in the order given.
+
+    Each process logs to ``<work folder>/ahead.log``. On an interrupt the processes are
+    terminated; their checkpoints stay, and the next run resumes them.
+
+    Returns
+    -------
+    dict
+        Job name -> the process's exit status (0: finished).
+    """
+    pending = list(names)
+    running: dict[str, tuple[subprocess.Popen, Any]] = {}
+    status: dict[str, int] = {}
+    with tempfile.TemporaryDirectory(prefix="rwip-ahead-") as tmp:
+        spec = Path(tmp) / "spec.pkl"
+        spec.write_bytes(pickle.dumps((cfg, paths)))
+        try:
+            while pending or running:
+                while pending and len(running) < workers:
+                    job = pending.pop(0)
+                    work = paths.work("train", job)
+                    work.mkdir(parents=True, exist_ok=True)
+                    logf = (work / AHEAD_LOG).open("w")
+                    proc = subprocess.Popen([sys.executable, "-m", "rwip.training.concurrent", str(spec), job],
+                                            stdout=logf, stderr=subprocess.STDOUT)
+                    running[job] = (proc, logf)
+                    log.info("train ahead: %s started (pid %d, log %s)", job, proc.pid, work / AHEAD_LOG)
+                for job, (proc, logf) in list(running.items()):
+                    rc = proc.poll()
+                    if rc is None:
+                        continue
+                    logf.close()
+                    del running[job]
+                    status[job] = rc
+                    if rc != 0:
+                        log.warning("train ahead: %s failed (exit %d, see %s); its own stage trains it",
+                                    job, rc, paths.work("train", job) / AHEAD_LOG)
+                time.sleep(poll_s)
+        finally:
+            for proc, logf in running.values():
+                proc.terminate()
+            for proc, logf in running.values():
+                proc.wait()
+                logf.close()
+    return status
+
+
+def train_siblings_ahead(cfg: RwipConfig, name: str, paths: Paths) -> dict[str, Any]:
+    """What the ``train`` stage calls first: plan (:func:`ahead_plan`) and train ahead.
+
+    Returns the stage's metrics about it: the jobs trained at once and the wall time.
+    """
+    plan = ahead_plan(cfg, name, paths)
+    if not plan:
+        return {"trained_ahead": []}
+    log.info("train@%s: training %s at once, %d at a time", name, ", ".join(plan), cfg.train.parallel_jobs)
+    t0 = time.perf_counter()
+    status = train_ahead(cfg, plan, paths, cfg.train.parallel_jobs)
+    return {"trained_ahead": [j for j in plan if j != name and status.get(j) == 0],
+            "ahead_wall_s": round(time.perf_counter() - t0, 3)}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m rwip.training.concurrent SPEC JOB``: one job's fit, ahead of its stage."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    if len(args) != 2:
+        print("usage: python -m rwip.training.concurrent SPEC.pkl JOB", file=sys.stderr)
+        return 2
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    cfg, paths = pickle.loads(Path(args[0]).read_bytes())
+    fitted = fit_job(cfg, args[1], paths, ahead=True)
+    done = fitted.folders.work / AHEAD_DONE
+    tmp = done.with_name(f".{done.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps({"identity": model_identity(cfg, fitted.job, fitted.identity)}))
+    os.replace(tmp, done)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,121 @@
+"""Sibling jobs trained ahead on the other core (rwip.training.concurrent): the same
+weights as each job trained alone, only the jobs that are out of date, longest first,
+and nothing but work folders touched."""
+
+from __future__ import annotations
+
+import shutil
+
+import pytest
+import torch
+
+from rwip.config import compose
+from rwip.config.load import compose_dict
+from rwip.paths import Paths
+from rwip.training import train_job
+from rwip.training.concurrent import ahead_plan, recorded_identity, train_ahead
+from rwip.training.job import job_identity
+from rwip.training.synthetic import lqr_rollouts, write_clean_set
+
+# Two jobs of different cost (the LSTM is the longer one), small enough for seconds.
+TWO = [
+    "plant.source=config", "tracking.enabled=false", "train.epochs=2", "train.batch_size=128",
+    "train.num_threads=1", "train.device=cpu", "train.drop_final=0", "train.aggregate.rounds=0",
+    "train.parallel_jobs=2", "~train.jobs.rnn_nominal",
+    "model.fnn.hidden=[32,32]", "model.lstm.hidden=16", "model.lstm.head=[16,16]",
+    "train.jobs.fnn_nominal.nominal=12", "train.jobs.lstm_robust.nominal=6", "train.jobs.lstm_robust.perturbed=10",
+]
+JOBS = ("fnn_nominal", "lstm_robust")
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    torch.set_num_threads(1)
+    return compose(TWO)
+
+
+@pytest.fixture(scope="module")
+def data(cfg, tmp_path_factory):
+    """Synthetic clean sets (closed-loop LQR, 0.6 s) under ``<folder>/data``."""
+    root = tmp_path_factory.mktemp("data")
+    x, u, p = lqr_rollouts(cfg, 14, 0.6, seed=0)
+    write_clean_set(root / "data/clean/nominal", x, u, p, cfg.ocp.dt)
+    x, u, p = lqr_rollouts(cfg, 12, 0.6, seed=1, perturbed=True)
+    write_clean_set(root / "data/clean/perturbed", x, u, p, cfg.ocp.dt, first_id=1000)
+    return root / "data"
+
+
+def project(data, folder):
+    """A project root of its own holding the clean sets (what ``dvc repro`` runs in)."""
+    shutil.copytree(data, folder / "data")
+    return Paths.tracked(folder)
+
+
+@pytest.fixture(scope="module")
+def alone(cfg, data, tmp_path_factory):
+    """Each job trained by itself, one after another: the reference weights."""
+    paths = project(data, tmp_path_factory.mktemp("alone"))
+    for name in JOBS:
+        train_job(cfg, name, paths)
+    return paths
+
+
+def weights(paths, name):
+    return torch.load(paths.model(name) / "weights.pt", map_location="cpu", weights_only=True)
+
+
+def test_a_stage_trains_its_out_of_date_sibling_ahead_and_the_weights_are_those_of_each_alone(cfg, data, alone,
+                                                                                              tmp_path):
+    from rwip.stages._app import execute
+    from rwip.stages.train import run
+
+    paths = project(data, tmp_path)
+    assert ahead_plan(cfg, "fnn_nominal", paths) == ["lstm_robust", "fnn_nominal"]  # longest first
+
+    first = execute("train", run, compose_dict([*TWO, "key=fnn_nominal"]), paths)
+    assert first["trained_ahead"] == ["lstm_robust"] and first["ahead_wall_s"] > 0
+    # Ahead means work folders only: the sibling's declared outputs are its own stage's.
+    assert (tmp_path / ".rwip/work/train@lstm_robust/checkpoint.pt").exists()
+    assert not paths.model("lstm_robust").exists() and not paths.aggregate("lstm_robust").exists()
+
+    # The sibling's finished work waits for its stage: not planned again meanwhile.
+    assert ahead_plan(cfg, "fnn_nominal", paths) == []
+    second = execute("train", run, compose_dict([*TWO, "key=lstm_robust"]), paths)
+    assert second["trained_ahead"] == []  # fnn_nominal's folder records this configuration
+    assert second["resumed_from_epoch"] == 2  # nothing left to train
+    for name in JOBS:
+        a, b = weights(alone, name), weights(paths, name)
+        assert a.keys() == b.keys()
+        for k in a:
+            assert torch.equal(a[k], b[k]), (name, k)
+        assert recorded_identity(paths, name) == recorded_identity(alone, name) == job_identity(cfg, name, paths)
+
+
+def test_only_out_of_date_jobs_are_planned(cfg, data, alone):
+    # Every model folder matches: nothing to do ahead, whichever stage runs.
+    assert ahead_plan(cfg, "fnn_nominal", alone) == []
+    # One sibling's settings change: only it is out of date.
+    changed = compose([*TWO, "train.jobs.lstm_robust.nominal=5"])
+    assert recorded_identity(alone, "lstm_robust") != job_identity(changed, "lstm_robust", alone)
+    assert job_identity(changed, "fnn_nominal", alone) == recorded_identity(alone, "fnn_nominal")
+    assert ahead_plan(changed, "fnn_nominal", alone) == ["lstm_robust"]
+    # What decides only when to stop changes the finished model too.
+    longer = compose([*TWO, "train.epochs=3"])
+    assert ahead_plan(longer, "lstm_robust", alone) == ["lstm_robust", "fnn_nominal"]
+    # One at a time, or a run by hand (writing under its own folder): no plan.
+    assert ahead_plan(compose([*TWO, "train.epochs=3", "train.parallel_jobs=1"]), "lstm_robust", alone) == []
+    assert ahead_plan(longer, "lstm_robust", Paths(alone.read_root, alone.read_root / "hydra-run")) == []
+
+
+def test_a_sibling_whose_data_cannot_be_read_is_left_to_its_own_stage(cfg, data, tmp_path):
+    paths = project(data, tmp_path)
+    shutil.rmtree(tmp_path / "data/clean/perturbed")  # lstm_robust reads it, fnn_nominal does not
+    assert ahead_plan(cfg, "fnn_nominal", paths) == []
+
+
+def test_a_failed_training_ahead_is_reported_not_raised(cfg, data, tmp_path):
+    paths = project(data, tmp_path)
+    status = train_ahead(cfg, ["no_such_job", "fnn_nominal"], paths, workers=2)
+    assert status["fnn_nominal"] == 0 and status["no_such_job"] != 0
+    assert "no_such_job" in (tmp_path / ".rwip/work/train@no_such_job/ahead.log").read_text()
+    assert (tmp_path / ".rwip/work/train@fnn_nominal/checkpoint.pt").exists()
