@@ -120,7 +120,10 @@ def main() -> None:
             env["PYTHONPATH"] = str(root / "src")
             run = lambda *a: subprocess.run(a, cwd=root, env=env, check=True, capture_output=True, text=True)  # noqa: E731
             run("git", "init", "-q")
-            (root / "params.yaml").write_text(yaml.safe_dump(compose_dict([f"scale={args.scale}"]), sort_keys=False))
+            # A quick run projects stage by stage, so its trainings run one per stage; the
+            # thesis-scale run is the real thing, trainings ahead included.
+            over = [f"scale={args.scale}"] + (["train.parallel_jobs=1"] if args.scale == "quick" else [])
+            (root / "params.yaml").write_text(yaml.safe_dump(compose_dict(over), sort_keys=False))
             t0 = time.perf_counter()
             run("dvc", "repro")
             total = time.perf_counter() - t0
@@ -131,10 +134,13 @@ def main() -> None:
     rows = ["| stage | wall time (s) |" + (" projected at scale=thesis (min) |" if project else ""),
             "|---|---|" + ("---|" if project else "")]
     projected = 0.0
+    train_projected = []
     for stage, t in times.items():
         if project:
             p = projected_s(stage, t, stage_metrics[stage], quick, thesis) / 60
             projected += p
+            if stage.startswith("train@"):
+                train_projected.append(p)
             rows.append(f"| {stage} | {t:.1f} | {p:.1f} |")
         else:
             rows.append(f"| {stage} | {t:.1f} |")
@@ -147,6 +153,17 @@ def main() -> None:
     whole = total if total is not None else sum(times.values())
     label = "whole `dvc repro` (incl. DVC and start-up)" if total is not None else "sum of these stages"
     rows.append(f"| **{label}** | **{whole:.0f}** |" + (f" **{projected:.0f}** |" if project else ""))
+    concurrent = ""
+    if project and len(train_projected) > 1:
+        workers = thesis["train"]["parallel_jobs"]
+        loads = [0.0] * workers
+        for t in sorted(train_projected, reverse=True):
+            loads[loads.index(min(loads))] += t
+        serial, makespan = sum(train_projected), max(loads)
+        concurrent = (f"The projection runs the trainings one per stage. With the default `train.parallel_jobs={workers}` "
+                      f"they run at once, longest first (`rwip.training.concurrent`; measured by "
+                      f"`benchmarks/training_ahead.py`): {makespan:.0f} min instead of {serial:.0f}, so the projected "
+                      f"whole is **{projected - serial + makespan:.0f} min**.")
     md = "\n".join([
         f"## Pipeline: {title} (`python benchmarks/pipeline.py"
         + (f" --scale {args.scale} --from-run DIR" if args.from_run else "") + "`)", "",
@@ -155,6 +172,7 @@ def main() -> None:
         "drive it; start-up, compilation, export and tracking kept as measured." if project else
         "Measured on this machine while other jobs shared its two cores (expect less on a quiet one).",
         *([args.note, ""] if args.note else [""]),
+        *([concurrent, ""] if concurrent else []),
         *(["Closed-loop aggregation (in the train stages above; `train.aggregate`): the expert's label solves "
            "per round.", "",
            "| round | rollouts | labels | failed | label solver time (s CPU) | label wall (s) | fine-tuning (s) | "
