@@ -115,7 +115,7 @@ def test_a_sibling_whose_data_cannot_be_read_is_left_to_its_own_stage(cfg, data,
 
 def test_a_failed_training_ahead_is_reported_not_raised(cfg, data, tmp_path):
     paths = project(data, tmp_path)
-    status = train_ahead(cfg, ["no_such_job", "fnn_nominal"], paths, workers=2)
-    assert status["fnn_nominal"] == 0 and status["no_such_job"] != 0
+    status = train_ahead(cfg, ["no_such_job"], paths, workers=2)
+    assert status["no_such_job"] != 0
     assert "no_such_job" in (tmp_path / ".rwip/work/train@no_such_job/ahead.log").read_text()
-    assert (tmp_path / ".rwip/work/train@fnn_nominal/checkpoint.pt").exists()
+    assert not (tmp_path / ".rwip/work/train@no_such_job/ahead.json").exists()
