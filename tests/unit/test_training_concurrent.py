@@ -99,6 +99,12 @@ def test_only_out_of_date_jobs_are_planned(cfg, data, alone):
     assert recorded_identity(alone, "lstm_robust") != job_identity(changed, "lstm_robust", alone)
     assert job_identity(changed, "fnn_nominal", alone) == recorded_identity(alone, "fnn_nominal")
     assert ahead_plan(changed, "fnn_nominal", alone) == ["lstm_robust"]
+    # An aggregating job's model depends on its rounds and on the expert that labels them.
+    rounds = compose([*TWO, "train.aggregate.rounds=1"])
+    assert job_identity(rounds, "lstm_robust", alone) != recorded_identity(alone, "lstm_robust")
+    assert job_identity(rounds, "fnn_nominal", alone) == recorded_identity(alone, "fnn_nominal")  # no rounds
+    expert = compose([*TWO, "train.aggregate.rounds=1", "ocp.tol=1e-7"])
+    assert job_identity(expert, "lstm_robust", alone) != job_identity(rounds, "lstm_robust", alone)
     # What decides only when to stop changes the finished model too.
     longer = compose([*TWO, "train.epochs=3"])
     assert ahead_plan(longer, "lstm_robust", alone) == ["lstm_robust", "fnn_nominal"]

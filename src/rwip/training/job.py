@@ -215,7 +215,7 @@ def resume_identity(cfg: RwipConfig, job: TrainJob, net: PolicyNet, data: Imitat
 def model_identity(cfg: RwipConfig, job: TrainJob, identity: dict[str, Any]) -> str:
     """The hash of everything the finished model depends on: the resume identity plus what
     says when to stop (epochs, patience), the thread count and, for an aggregating job,
-    the rounds' settings.
+    the rounds' settings and the expert that labels them (``ocp``).
 
     Recorded in ``policy.json`` (``trained.identity``), it tells whether a model folder is
     what this configuration would train (:mod:`rwip.training.concurrent`).
@@ -224,6 +224,7 @@ def model_identity(cfg: RwipConfig, job: TrainJob, identity: dict[str, Any]) -> 
     full = {"resume": identity, "epochs": tc.epochs, "patience": tc.select.patience, "num_threads": tc.num_threads}
     if job.aggregate and tc.aggregate.rounds > 0:
         full["aggregate"] = tc.aggregate.model_dump()
+        full["expert"] = cfg.ocp.model_dump()
     return params_hash(full)
 
 
