@@ -22,6 +22,7 @@ pytestmark = pytest.mark.integration
 TINY = [
     "plant.source=config", "train.epochs=2", "train.batch_size=128", "train.num_threads=1", "train.device=cpu",
     "train.drop_final=0", "model.fnn.hidden=[16,16]", "train.jobs.fnn_nominal.nominal=6",
+    "train.parallel_jobs=1",  # this one job only: no sibling trained ahead
 ]
 
 

@@ -30,7 +30,7 @@ SHORT = [
     "train.drop_final=0", "ocp.horizon=1.0", "evaluate.success.window=0.5",
     "model.lstm.hidden=16", "model.lstm.head=[16]", "model.lstm.dropout=0.0", "model.lstm.chunk=0",
     "train.aggregate.rollouts=6", "train.aggregate.label_every=20", "train.aggregate.shard_size=2",
-    "train.aggregate.rounds=1", "train.aggregate.epochs=2",
+    "train.aggregate.rounds=1", "train.aggregate.epochs=2", "train.parallel_jobs=1",
 ]
 
 

@@ -24,7 +24,7 @@ from rwip.training.synthetic import lqr_rollouts, write_clean_set
 SHRINK = [
     "plant.source=config", "tracking.enabled=false", "train.epochs=2", "train.batch_size=128",
     "train.num_threads=1", "train.device=cpu", "train.drop_final=0", "train.aggregate.rounds=0",
-    "model.fnn.hidden=[32,32]", "model.rnn.hidden=16", "model.rnn.head=[16]",
+    "train.parallel_jobs=1", "model.fnn.hidden=[32,32]", "model.rnn.hidden=16", "model.rnn.head=[16]",
     "model.lstm.hidden=16", "model.lstm.head=[16,16]", "model.lstm.window=4",
     "train.jobs.fnn_nominal.nominal=12", "train.jobs.rnn_nominal.nominal=12",
     "train.jobs.lstm_robust.nominal=6", "train.jobs.lstm_robust.perturbed=10",
