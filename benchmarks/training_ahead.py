@@ -110,7 +110,7 @@ def main(fraction: float, epochs: int) -> str:
         f"| train@{n} | {jobs[n].arch} | {jobs[n].nominal} + {jobs[n].perturbed} | {serial[n]:.1f} | {ahead[n]:.1f} |"
         f" {', '.join(metrics[n].get('trained_ahead', [])) or '—'} |" for n in JOBS)
     thesis_1, thesis_2 = sum(THESIS_STAGE_S.values()), lpt_s(THESIS_STAGE_S)
-    md = f"""## Training: both cores for the three train stages (`python benchmarks/training_ahead.py`)
+    md = f"""## Training: both cores for the three train stages (`python benchmarks/training_ahead.py --fraction {fraction:g} --epochs {epochs}`)
 
 {machine_line()}
 

@@ -95,8 +95,8 @@ def expected_cost(cfg: RwipConfig, name: str) -> float:
 
 
 def ahead_plan(cfg: RwipConfig, name: str, paths: Paths) -> list[str]:
-    """The jobs the stage of ``name`` trains at once, longest first (``name`` among them);
-    empty when there is nothing to share the cores with.
+    """The jobs the stage of ``name`` trains at once, longest first (``name`` among them
+    unless its own work is already done); empty when no sibling is out of date.
 
     Only a stage that writes the project's own folders (a ``dvc repro``) plans: a run by
     hand writes under its Hydra folder, where the siblings' stages never look.
