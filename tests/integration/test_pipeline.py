@@ -150,6 +150,20 @@ def test_report_tables_print_the_numbers_of_the_stage_metrics(pipeline):
     assert fitted and checked >= 12, checked
 
 
+def test_the_first_train_stage_trains_its_siblings_ahead_and_they_only_resume(pipeline):
+    """`train.parallel_jobs: 2` under `dvc repro`: whichever train stage DVC runs first
+    trains the other two jobs at once; their own stages find a finished first fit."""
+    params = yaml.safe_load((pipeline / "params.yaml").read_text())["train"]
+    metrics = {job: json.loads((pipeline / "models" / job / "metrics.json").read_text()) for job in params["jobs"]}
+    first = [job for job, m in metrics.items() if m["trained_ahead"]]
+    assert len(first) == 1, {job: m["trained_ahead"] for job, m in metrics.items()}
+    assert sorted([*first, *metrics[first[0]]["trained_ahead"]]) == sorted(params["jobs"])
+    for job, m in metrics.items():
+        assert m["resumed_from_epoch"] == params["epochs"], (job, m["resumed_from_epoch"])
+        meta = json.loads((pipeline / "models" / job / "policy.json").read_text())
+        assert meta["trained"]["identity"], job
+
+
 def test_second_repro_has_nothing_to_do(pipeline):
     out = sh(["dvc", "status"], pipeline).stdout
     assert "up to date" in out, out
