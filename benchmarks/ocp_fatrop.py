@@ -28,6 +28,7 @@ import os
 for _k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_k, "1")
 
+import dataclasses  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -35,10 +36,10 @@ import casadi as ca  # noqa: E402
 import numpy as np  # noqa: E402
 
 from rwip.benchmarking import machine_line, update_section  # noqa: E402
-from rwip.casadi_build import compile_library  # noqa: E402
 from rwip.config import compose, load_plant_params  # noqa: E402
 from rwip.criteria import trajectory_cost  # noqa: E402
 from rwip.ocp import OcpProblem, build_solver  # noqa: E402
+from rwip.ocp.compiled import _compiled_oracle  # noqa: E402
 from rwip.ocp.generate import expert_box  # noqa: E402
 from rwip.ocp.sampling import sample_trajectory  # noqa: E402
 from rwip.ocp.transcription import (  # noqa: E402
@@ -62,18 +63,8 @@ def fatrop_solver(problem: OcpProblem, tol: float, max_iter: int) -> tuple[ca.Fu
             "ng": [0] * (n + 1), "print_time": False, "error_on_fail": False,
             "fatrop": {"print_level": 0, "tol": tol, "max_iter": max_iter}}
     template = ca.nlpsol("rwip_fatrop", "fatrop", {"x": nlp.w, "p": nlp.p, "f": nlp.f, "g": g}, opts)
-    funcs = [ca.Function("nlp", [nlp.w, nlp.p], [nlp.f, g], ["x", "p"], ["f", "g"])]
-    for name in ("nlp_f", "nlp_g", "nlp_grad_f", "nlp_grad"):
-        funcs.append(template.get_function(name))
-    funcs += [jac, hess]
-
-    def generate(path: str) -> None:
-        cg = ca.CodeGenerator(Path(path).name, {"with_header": False})
-        for fn in funcs:
-            cg.add(fn)
-        cg.generate(str(Path(path).parent) + "/")
-
-    lib = compile_library(generate, "bench_ocp_fatrop", ("-O3",))
+    # The project's code generator, on the negated-gap NLP, with these two callbacks.
+    lib = _compiled_oracle("bench_ocp_fatrop", template, dataclasses.replace(nlp, g=g), [jac, hess], ("-O3",))
     return ca.nlpsol("rwip_fatrop", "fatrop", str(lib), opts), lib
 
 

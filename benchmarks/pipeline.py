@@ -24,6 +24,7 @@ import yaml
 
 from rwip.benchmarking import machine_line, update_section
 from rwip.config.load import compose_dict
+from rwip.training.concurrent import longest_first_makespan
 from rwip.workspace import copy_worktree
 
 
@@ -156,10 +157,7 @@ def main() -> None:
     concurrent = ""
     if project and len(train_projected) > 1:
         workers = thesis["train"]["parallel_jobs"]
-        loads = [0.0] * workers
-        for t in sorted(train_projected, reverse=True):
-            loads[loads.index(min(loads))] += t
-        serial, makespan = sum(train_projected), max(loads)
+        serial, makespan = sum(train_projected), longest_first_makespan(train_projected, workers)
         concurrent = (f"The projection runs the trainings one per stage. With the default `train.parallel_jobs={workers}` "
                       f"they run at once, longest first (`rwip.training.concurrent`; measured by "
                       f"`benchmarks/training_ahead.py`): {makespan:.0f} min instead of {serial:.0f}, so the projected "

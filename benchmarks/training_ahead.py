@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -31,13 +32,26 @@ import yaml
 from rwip.benchmarking import machine_line, update_section
 from rwip.config import compose
 from rwip.config.load import compose_dict
+from rwip.paths import project_root
+from rwip.training.concurrent import longest_first_makespan
 from rwip.training.synthetic import lqr_rollouts, write_clean_set
 from rwip.workspace import copy_worktree
 
 JOBS = ("fnn_nominal", "rnn_nominal", "lstm_robust")
-#: Wall times of the three stages at thesis scale, s, one at a time (reports/benchmarks.md,
-#: pipeline_thesis, 2026-12-15): the basis of the projection below the table.
-THESIS_STAGE_S = {"fnn_nominal": 365.6, "rnn_nominal": 1191.6, "lstm_robust": 1830.9}
+
+
+def thesis_stage_s() -> tuple[dict[str, float], str]:
+    """The train stages' wall times (s) in the ``pipeline_thesis`` section of
+    reports/benchmarks.md, and that section's date line; ({}, "") if it has none."""
+    path = project_root() / "reports" / "benchmarks.md"
+    text = path.read_text() if path.exists() else ""
+    m = re.search(r"<!-- bench:pipeline_thesis -->(.*?)<!-- /bench:pipeline_thesis -->", text, re.S)
+    if not m:
+        return {}, ""
+    body = m.group(1)
+    times = {job: float(t) for job, t in re.findall(r"^\| train@(\w+) \| ([0-9.]+) \|", body, re.M)}
+    date = re.search(r"^_(\d{4}-\d{2}-\d{2})", body, re.M)
+    return times, date.group(1) if date else ""
 
 
 def overrides(fraction: float, epochs: int, parallel: int) -> list[str]:
@@ -79,14 +93,6 @@ def same_weights(a: Path, b: Path) -> bool:
     return True
 
 
-def lpt_s(stage_s: dict[str, float], workers: int = 2) -> float:
-    """Makespan of the longest-first schedule of ``stage_s`` on ``workers`` processes, s."""
-    loads = [0.0] * workers
-    for t in sorted(stage_s.values(), reverse=True):
-        loads[loads.index(min(loads))] += t
-    return max(loads)
-
-
 def main(fraction: float, epochs: int) -> str:
     cfg = compose(overrides(fraction, epochs, 1))
     n_nom = max(j.nominal for j in cfg.train.jobs.values())
@@ -109,7 +115,16 @@ def main(fraction: float, epochs: int) -> str:
     rows = "\n".join(
         f"| train@{n} | {jobs[n].arch} | {jobs[n].nominal} + {jobs[n].perturbed} | {serial[n]:.1f} | {ahead[n]:.1f} |"
         f" {', '.join(metrics[n].get('trained_ahead', [])) or '—'} |" for n in JOBS)
-    thesis_1, thesis_2 = sum(THESIS_STAGE_S.values()), lpt_s(THESIS_STAGE_S)
+    bound = longest_first_makespan(list(serial.values()), 2)
+    thesis, when = thesis_stage_s()
+    projection = ""
+    if set(thesis) == set(JOBS):
+        t1, t2 = sum(thesis.values()), longest_first_makespan(list(thesis.values()), 2)
+        listed = ", ".join(f"{j.split('_')[0]} {thesis[j]:.0f} s" for j in JOBS)
+        projection = (f"At thesis scale the same schedule of the measured stage times ({listed}, {when}, "
+                      f"`pipeline_thesis` below) gives {t2 / 60:.1f} min instead of {t1 / 60:.1f} min "
+                      f"({t1 / t2:.2f}×), a projection, not a measurement: two trainings side by side on this "
+                      "machine each run somewhat slower than alone.")
     md = f"""## Training: both cores for the three train stages (`python benchmarks/training_ahead.py --fraction {fraction:g} --epochs {epochs}`)
 
 {machine_line()}
@@ -126,10 +141,8 @@ thesis's job sizes × {fraction:g}, no aggregation round. Weights of the two run
 | **all three** | | | **{total_1:.1f}** | **{total_2:.1f}** | **{total_1 / total_2:.2f}×** |
 
 Bound: the longest job alone (the LSTM) on one core while the other core trains the rest; the longest-first
-schedule of the one-at-a-time stage times above is {lpt_s(serial):.1f} s ({total_1 / lpt_s(serial):.2f}×).
-At thesis scale the same schedule of the measured stage times (fnn 366 s, rnn 1192 s, lstm 1831 s, 2026-12-15,
-`pipeline_thesis` below) gives {thesis_2 / 60:.1f} min instead of {thesis_1 / 60:.1f} min ({thesis_1 / thesis_2:.2f}×), a projection,
-not a measurement: two trainings side by side on this machine each run somewhat slower than alone.
+schedule of the one-at-a-time stage times above is {bound:.1f} s ({total_1 / bound:.2f}×).
+{projection}
 """
     update_section("training_ahead", md)
     return md

@@ -19,7 +19,9 @@ from rwip.paths import Paths
 from rwip.policies.exported import load_policy
 from rwip.training import FitSettings, build_network, evaluate_loss, fit, train_job
 from rwip.training.data import TRAIN_META, TRAIN_STEPS, load_job_data
-from rwip.training.synthetic import lqr_rollouts, write_clean_set
+from rwip.training.synthetic import lqr_rollouts
+
+from .training_sets import write_lqr_sets
 
 SHRINK = [
     "plant.source=config", "tracking.enabled=false", "train.epochs=2", "train.batch_size=128",
@@ -48,12 +50,7 @@ def cfg():
 @pytest.fixture(scope="module")
 def root(cfg, tmp_path_factory):
     """A project root holding synthetic clean sets (closed-loop LQR, 0.6 s)."""
-    root = tmp_path_factory.mktemp("project")
-    x, u, p = lqr_rollouts(cfg, 14, 0.6, seed=0)
-    write_clean_set(root / "data/clean/nominal", x, u, p, cfg.ocp.dt)
-    x, u, p = lqr_rollouts(cfg, 12, 0.6, seed=1, perturbed=True)
-    write_clean_set(root / "data/clean/perturbed", x, u, p, cfg.ocp.dt, first_id=1000)
-    return root
+    return write_lqr_sets(cfg, tmp_path_factory.mktemp("project"))
 
 
 def _lqr_data(cfg, net, n=40, seed=5):

@@ -13,9 +13,10 @@ from rwip.config import compose
 from rwip.config.load import compose_dict
 from rwip.paths import Paths
 from rwip.training import train_job
-from rwip.training.concurrent import ahead_plan, recorded_identity, train_ahead
+from rwip.training.concurrent import ahead_plan, longest_first_makespan, recorded_identity, train_ahead
 from rwip.training.job import job_identity
-from rwip.training.synthetic import lqr_rollouts, write_clean_set
+
+from .training_sets import write_lqr_sets
 
 # Two jobs of different cost (the LSTM is the longer one), small enough for seconds.
 TWO = [
@@ -37,12 +38,7 @@ def cfg():
 @pytest.fixture(scope="module")
 def data(cfg, tmp_path_factory):
     """Synthetic clean sets (closed-loop LQR, 0.6 s) under ``<folder>/data``."""
-    root = tmp_path_factory.mktemp("data")
-    x, u, p = lqr_rollouts(cfg, 14, 0.6, seed=0)
-    write_clean_set(root / "data/clean/nominal", x, u, p, cfg.ocp.dt)
-    x, u, p = lqr_rollouts(cfg, 12, 0.6, seed=1, perturbed=True)
-    write_clean_set(root / "data/clean/perturbed", x, u, p, cfg.ocp.dt, first_id=1000)
-    return root / "data"
+    return write_lqr_sets(cfg, tmp_path_factory.mktemp("data")) / "data"
 
 
 def project(data, folder):
@@ -125,3 +121,9 @@ def test_a_failed_training_ahead_is_reported_not_raised(cfg, data, tmp_path):
     assert status["no_such_job"] != 0
     assert "no_such_job" in (tmp_path / ".rwip/work/train@no_such_job/ahead.log").read_text()
     assert not (tmp_path / ".rwip/work/train@no_such_job/ahead.json").exists()
+
+
+def test_the_longest_first_schedule_puts_each_job_on_the_least_loaded_process():
+    assert longest_first_makespan([2.0, 3.0, 2.0], 2) == 4.0  # 3 | 2 + 2
+    assert longest_first_makespan([1.0, 5.0, 1.0], 2) == 5.0  # the longest bounds it
+    assert longest_first_makespan([1.0, 2.0, 3.0], 1) == 6.0  # one process: the sum

@@ -94,6 +94,15 @@ def expected_cost(cfg: RwipConfig, name: str) -> float:
     return (job.nominal + job.perturbed) * cfg.train.epochs * ARCH_COST.get(job.arch, 1.0)
 
 
+def longest_first_makespan(durations: Sequence[float], workers: int) -> float:
+    """Wall time of running ``durations`` (s) longest first on ``workers`` processes, each
+    job to the least loaded one: the schedule :func:`train_ahead` follows."""
+    loads = [0.0] * max(1, workers)
+    for t in sorted(durations, reverse=True):
+        loads[loads.index(min(loads))] += t
+    return max(loads)
+
+
 def ahead_plan(cfg: RwipConfig, name: str, paths: Paths) -> list[str]:
     """The jobs the stage of ``name`` trains at once, longest first (``name`` among them
     unless its own work is already done); empty when no sibling is out of date.
@@ -149,9 +158,10 @@ def train_ahead(cfg: RwipConfig, names: Sequence[str], paths: Paths, workers: in
                     if rc != 0:
                         log.warning("train ahead: %s failed (exit %d, see %s); its own stage trains it",
                                     job, rc, paths.work("train", job) / AHEAD_LOG)
-                time.sleep(poll_s)
+                if running:
+                    time.sleep(poll_s)
         finally:
-            for proc, logf in running.values():
+            for proc, _ in running.values():
                 proc.terminate()
             for proc, logf in running.values():
                 proc.wait()

@@ -148,6 +148,11 @@ def loss_steps(cfg: RwipConfig, n_steps: int) -> int | None:
     return keep
 
 
+def job_data(job: TrainJob, paths: Paths) -> ImitationSet:
+    """The job's trajectories: the first ``job.nominal`` and ``job.perturbed`` of the clean sets."""
+    return load_job_data({s: paths.clean(s) for s in SETS}, {"nominal": job.nominal, "perturbed": job.perturbed})
+
+
 def prepare_data(cfg: RwipConfig, job: TrainJob, paths: Paths, net: PolicyNet, device: torch.device) -> JobData:
     """The job's trajectories (``paths.clean(set)``), split by trajectory, and the samples
     ``net`` trains on; sets ``net``'s feature scaling from the training samples.
@@ -155,7 +160,7 @@ def prepare_data(cfg: RwipConfig, job: TrainJob, paths: Paths, net: PolicyNet, d
     Stateful nets train on whole trajectories (chunked BPTT), the others on windows.
     """
     tc = cfg.train
-    data = load_job_data({s: paths.clean(s) for s in SETS}, {"nominal": job.nominal, "perturbed": job.perturbed})
+    data = job_data(job, paths)
     train_rows, val_rows = split_by_trajectory(data.source, tc.val_fraction, tc.seed)
     train_set, val_set = data.subset(train_rows), data.subset(val_rows)
     # The checks roll out the whole horizon; only the loss leaves the final arcs out.
@@ -177,13 +182,17 @@ def closed_loop_check(cfg: RwipConfig, check_set: ImitationSet) -> tuple[ClosedL
                                                                           RolloutSettings | None]:
     """The selection's check and its rollout settings (``train.select.by=closed_loop``),
     from the validation trajectories' initial states; (None, None) for ``val_loss``."""
-    sel = cfg.train.select
-    if sel.by != "closed_loop":
+    rollout_settings = check_settings(cfg)
+    if rollout_settings is None:
         return None, None
-    rollout_settings = RolloutSettings.from_config(cfg)
     check = ClosedLoopCheck.from_trajectories(check_set.x, check_set.u, check_set.params, rollout_settings,
-                                              n_traj=sel.n_traj)
+                                              n_traj=cfg.train.select.n_traj)
     return check, rollout_settings
+
+
+def check_settings(cfg: RwipConfig) -> RolloutSettings | None:
+    """The closed-loop checks' rollout settings; None unless ``train.select.by=closed_loop``."""
+    return RolloutSettings.from_config(cfg) if cfg.train.select.by == "closed_loop" else None
 
 
 def resume_identity(cfg: RwipConfig, job: TrainJob, net: PolicyNet, data: ImitationSet, device: torch.device,
@@ -234,10 +243,9 @@ def job_identity(cfg: RwipConfig, name: str, paths: Paths) -> str:
     job = job_of(cfg, name)
     device = resolve_device(cfg.train.device)
     net = build_network(cfg, job.arch)
-    data = load_job_data({s: paths.clean(s) for s in SETS}, {"nominal": job.nominal, "perturbed": job.perturbed})
+    data = job_data(job, paths)
     settings = FitSettings.from_config(cfg, job.arch)
-    rollout_settings = RolloutSettings.from_config(cfg) if cfg.train.select.by == "closed_loop" else None
-    return model_identity(cfg, job, resume_identity(cfg, job, net, data, device, settings, rollout_settings))
+    return model_identity(cfg, job, resume_identity(cfg, job, net, data, device, settings, check_settings(cfg)))
 
 
 def epoch_logger(tracker: Tracker) -> Callable[[dict[str, float]], None]:
