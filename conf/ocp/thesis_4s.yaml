@@ -6,6 +6,7 @@ rk4_substeps: 1
 terminal: none      # none: the thesis's cost | lqr: x_N weighted by the plant's own Riccati P (docs/ocp.md)
 Q: [5.0e4, 5.0e4, 500.0, 100.0, 1.0e-2, 1.0e-2]
 R: [1.0e-5, 1.0e-5]
+expert_Q: null      # the expert's state weights if not Q (the reported cost is always Q's; docs/ocp.md)
 u_max: ${plant.i_max}               # A, the drives' current limit
 phidot_max: ${plant.wheel_speed_max} # rad/s, the wheels' speed limit
 solver: ipopt_gn    # ipopt_gn | ipopt_exact | sqp_hpipm | opti_naive (benchmark baseline); see docs/ocp.md

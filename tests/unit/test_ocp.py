@@ -60,10 +60,13 @@ def test_problem_from_config_is_the_thesis_ocp():
     assert p.Q == (5e4, 5e4, 500.0, 100.0, 1e-2, 1e-2) and p.R == (1e-5, 1e-5)
     assert (p.u_max, p.phidot_max) == (3.0, 300.0) and p.terminal == "none"
     assert OcpProblem.from_config(compose([]).ocp, horizon=1.0).n_steps == 100
-    # The default expert is the same problem with the terminal Riccati weight, nothing else.
+    assert p.expert_Q is None and p.objective_q == p.Q
+    # The default expert is the same problem with the terminal Riccati weight and its own,
+    # faster state weights (the angles and their rates x 20), nothing else.
     default = OcpProblem.from_config(compose([]).ocp)
     assert default.terminal == "lqr"
-    assert dataclasses.replace(default, terminal="none") == p
+    assert default.expert_Q == tuple(20 * q for q in p.Q[:4]) + p.Q[4:]
+    assert dataclasses.replace(default, terminal="none", expert_Q=None) == p
 
 
 def test_the_stabilising_expert_settles_where_the_thesis_ocp_drifts_off(cfg, nominal):
@@ -93,7 +96,7 @@ def test_the_stabilising_expert_settles_where_the_thesis_ocp_drifts_off(cfg, nom
 
 def test_the_window_box_expert_settles_where_the_terminal_weight_alone_is_too_slow(cfg, nominal):
     """Mass 0.3, springs 0.8 (the training box's softest, heaviest corner, on which the
-    stabilising expert's feedback is slow): with ocp.window_box the data's optimum meets
+    Q/R-optimal feedback is slowest): with ocp.window_box the data's optimum meets
     filter.final's window wherever the bounded problem is feasible, and it costs little
     more; without it some optima are still outside the window at 3.5 s."""
     from rwip.criteria import is_success
@@ -433,3 +436,71 @@ def test_the_sqp_solver_honours_the_window_box(cfg, nominal):
         assert a.success and b.success, (a.status, b.status)
         assert b.constraint_violation <= BOX_GAP_TOL  # the window's bounds included
         assert abs(b.cost - a.cost) <= 1e-6 * a.cost
+
+
+def test_the_expert_weights_change_the_optimum_but_never_the_reported_cost(problem, cfg, nominal):
+    """``ocp.expert_Q``: each optimum is the better one for its own objective (so the
+    optimisation used the expert's weights), the reported cost is the thesis's for both,
+    a second method (Opti) reaches the expert's optimum, the terminal weight is designed
+    with the expert's weights, and the thesis problem keeps its key (existing shards stay
+    valid)."""
+    from rwip.evaluation.ceiling import ceiling_spec
+    from rwip.policies.base import lqr_gain
+
+    thesis = problem  # no terminal weight: the objective is the reported cost
+    q_expert = tuple(q * 20 for q in thesis.Q[:4]) + thesis.Q[4:]
+    expert = dataclasses.replace(thesis, expert_Q=q_expert)
+    assert expert.key() != thesis.key() and thesis.key() == (1.0, 0.01, thesis.Q, thesis.R, 3.0, 300.0, 1)
+    assert dataclasses.replace(thesis, expert_Q=thesis.Q).key() == thesis.key()
+    plant = nominal.perturbed(0.3, 0.8, 1.0, 0.31)
+    a_s, b_s = build_solver(thesis, cfg.ocp, tol=1e-8), build_solver(expert, cfg.ocp, tol=1e-8)
+    naive = build_solver(expert, cfg.ocp, solver="opti_naive", guess="lqr", tol=1e-8)
+    # Small states: the currents stay inside their bounds, where each optimum is unique.
+    for x0 in X0S * 0.05:
+        a, b, c = a_s.solve(x0, plant), b_s.solve(x0, plant), naive.solve(x0, plant)
+        assert a.success and b.success and c.success, (a.status, b.status, c.status)
+        for r in (a, b, c):
+            assert r.cost == pytest.approx(trajectory_cost(r.x, r.u, thesis.Q, thesis.R, thesis.dt), rel=1e-12)
+        assert a.cost < b.cost * (1 - 1e-3)  # the thesis's optimum is cheaper in the thesis's cost ...
+        j_expert = [trajectory_cost(r.x, r.u, q_expert, thesis.R, thesis.dt) for r in (a, b, c)]
+        assert j_expert[1] < j_expert[0] * (1 - 1e-3)  # ... and the expert's in its own
+        assert abs(j_expert[2] - j_expert[1]) <= 1e-6 * j_expert[1]
+        assert np.abs(b.u).max() <= 3.0 + 1e-9 and np.abs(b.x[1:, 4:]).max() <= 300.0 + 1e-9
+    lqr = build_solver(dataclasses.replace(expert, terminal="lqr"), cfg.ocp)
+    a_mat, b_mat = Plant().linearize(params=plant.to_vector())
+    _, p_ref = lqr_gain(a_mat, b_mat, thesis.dt * np.diag(q_expert), thesis.dt * np.diag(thesis.R), thesis.dt)
+    np.testing.assert_allclose(lqr.terminal_weight(plant.to_vector()), 0.5 * (p_ref + p_ref.T), rtol=1e-9)
+    with pytest.raises(ConfigError, match="ocp.expert_Q"):
+        dataclasses.replace(thesis, expert_Q=(1.0, -1.0, 1.0, 1.0, 1.0, 1.0))
+    # The ceiling asks what is achievable at the thesis's cost, whatever the expert optimises.
+    c = compose(["plant.source=config", "ocp.expert_Q=[1e6,1e6,1e4,2e3,0.01,0.01]"])
+    assert OcpProblem.from_config(c.ocp).expert_Q == (1e6, 1e6, 1e4, 2e3, 0.01, 0.01)
+    assert ceiling_spec(c, []).problem.expert_Q is None
+
+
+def test_faster_expert_weights_settle_without_the_window_box_where_the_thesis_weights_do_not(nominal):
+    """Mass 0.3, springs 0.8 (the training box's corner), 10 states of the sampling box, the
+    4 s problem with the terminal weight and no window bound (the stationary feedback a
+    network can imitate): with the angles' and rates' weights x 20 the optimum settles
+    where the thesis's weights leave it still converging at 3.5 s, for about the same
+    thesis cost. Measured when written: 5 of 10 against 9 of 10, cost ratio <= 1.003."""
+    from rwip.criteria import is_success
+
+    c = compose(["plant.source=config"])
+    plant = nominal.perturbed(0.3, 0.8, 1.0, holder_height=c.plant.mass_holder_height).to_vector()
+    hi = np.array([c.sampling.theta_max] * 2 + [c.sampling.thetadot_max] * 2 + [c.sampling.phidot_max] * 2)
+    x0s = np.random.default_rng(3).uniform(-hi, hi, size=(10, 6))
+    q = c.ocp.Q
+    fast = build_solver(OcpProblem.from_config(c.ocp, expert_Q=tuple([v * 20 for v in q[:4]] + list(q[4:]))), c.ocp)
+    thesis = build_solver(OcpProblem.from_config(c.ocp, expert_Q=None), c.ocp)
+    settled, ratio = {"thesis": [], "fast": []}, []
+    for x0 in x0s:
+        a, b = thesis.solve(x0, plant), fast.solve(x0, plant)
+        assert a.success and b.success, (a.status, b.status)
+        settled["thesis"].append(bool(is_success(a.x, c.ocp.dt, c.evaluate.success)))
+        settled["fast"].append(bool(is_success(b.x, c.ocp.dt, c.evaluate.success)))
+        ratio.append(b.cost / a.cost)
+    s_t, s_f = np.array(settled["thesis"]), np.array(settled["fast"])
+    assert s_t.sum() <= 7 and s_f.sum() >= 9
+    assert not (s_t & ~s_f).any()
+    assert max(ratio) < 1.03  # the reported cost is the thesis's: faster costs ~nothing

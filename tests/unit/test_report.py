@@ -356,3 +356,6 @@ def test_methods_name_the_expert_that_made_the_data_and_the_aggregation():
     thesis = methods_text(compose(["plant.source=config", "ocp=thesis_4s", "train.aggregate.rounds=0"]))
     assert "the thesis's exact problem, `ocp.terminal: none`" in thesis and "stabilising" not in thesis
     assert "**Closed-loop aggregation** (`train.aggregate`): off." in thesis
+    assert "ocp.expert_Q" not in thesis and "ocp.window_box" not in thesis
+    fast = methods_text(compose(["plant.source=config", "ocp.expert_Q=[1e6,1e6,1e4,2e3,0.01,0.01]"]))
+    assert "`ocp.expert_Q` = diag(1e+06, 1e+06, 10000, 2000, 0.01, 0.01)" in fast

@@ -66,6 +66,9 @@ class OcpSection(Section):
     rk4_substeps: int = Field(ge=1, le=10)
     Q: list[float] = Field(min_length=6, max_length=6)
     R: list[float] = Field(min_length=2, max_length=2)
+    expert_Q: list[float] | None = Field(default=None, min_length=6, max_length=6,
+                                         description="state weights the expert optimises instead of Q (every "
+                                                     "reported cost stays Q's); null: Q")
     u_max: float = Field(gt=0)
     phidot_max: float = Field(gt=0)
     solver: Literal["ipopt_gn", "ipopt_exact", "sqp_hpipm", "opti_naive"]  # rwip.ocp.solver.SOLVERS
@@ -87,6 +90,8 @@ class OcpSection(Section):
             raise ValueError(f"ocp.horizon ({self.horizon}) must be a multiple of ocp.dt ({self.dt})")
         if any(q < 0 for q in self.Q) or any(r <= 0 for r in self.R):
             raise ValueError("ocp.Q must be >= 0 and ocp.R > 0 elementwise")
+        if self.expert_Q is not None and any(q < 0 for q in self.expert_Q):
+            raise ValueError("ocp.expert_Q must be >= 0 elementwise (or null)")
         return self
 
     @property

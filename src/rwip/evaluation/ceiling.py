@@ -133,10 +133,11 @@ def ceiling_spec(cfg: Any, groups: list[StateGroup]) -> CeilingSpec:
         raise ConfigError("ocp.solver", "the ceiling needs ipopt_gn, ipopt_exact or sqp_hpipm (opti_naive, the "
                           "benchmark baseline, takes no window box)")
     return CeilingSpec(
-        # Feasibility does not depend on the cost's terminal weight: the ceiling is a property
-        # of the plant, the bounds and the criterion, the same whichever expert made the data.
+        # Feasibility does not depend on the cost's terminal weight nor on the expert's own
+        # weights: the ceiling is a property of the plant, the bounds and the criterion, the
+        # same whichever expert made the data, and its cost is the thesis's optimum.
         states=select_states(groups, c.random_n, c.map_n),
-        problem=dataclasses.replace(OcpProblem.from_config(ocp), terminal="none"), solver=settings,
+        problem=dataclasses.replace(OcpProblem.from_config(ocp), terminal="none", expert_Q=None), solver=settings,
         box=WindowBox(crit.window, crit.theta_max, crit.thetadot_max, tighten=c.tighten,
                       key="robustness.ceiling"),
         criterion=crit.model_dump(), shard_size=c.shard_size)

@@ -183,14 +183,14 @@ class OcpSolver:
 
     def terminal_weight(self, pvec: np.ndarray) -> np.ndarray:
         """P (6, 6) of ``ocp.terminal=lqr``: the discrete Riccati solution of the plant's own
-        linearisation at the upright with the stage weights ``dt·Q``, ``dt·R`` (one design
-        per distinct plant, cached)."""
+        linearisation at the upright with the optimisation's stage weights
+        (``dt·objective_q``, ``dt·R``; one design per distinct plant, cached)."""
         key = np.asarray(pvec, float).tobytes()
         p = self._terminal_cache.get(key)
         if p is None:
             pr = self.problem
             a, b = self._plant.linearize(params=np.asarray(pvec, float))
-            _, p = lqr_gain(a, b, pr.dt * np.diag(pr.q_diag), pr.dt * np.diag(pr.r_diag), pr.dt)
+            _, p = lqr_gain(a, b, pr.dt * np.diag(pr.objective_q), pr.dt * np.diag(pr.r_diag), pr.dt)
             if len(self._terminal_cache) > 4096:
                 self._terminal_cache.clear()
             self._terminal_cache[key] = p = 0.5 * (p + p.T)

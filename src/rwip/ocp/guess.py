@@ -80,7 +80,7 @@ def lqr_rollout_guess(problem: OcpProblem, x0: np.ndarray, params: PlantParams |
     pvec = params.to_vector() if isinstance(params, PlantParams) else np.asarray(params, float)
     x0 = np.asarray(x0, float)
     a, b = plant.linearize(params=pvec)
-    gain, _ = lqr_gain(a, b, np.diag(problem.q_diag), np.diag(problem.r_diag), problem.dt)
+    gain, _ = lqr_gain(a, b, np.diag(problem.objective_q), np.diag(problem.r_diag), problem.dt)
     w_lim = SPEED_MARGIN * problem.phidot_max
     roll = _rollout_function(problem.n_steps, problem.dt, problem.substeps, problem.u_max, w_lim)
     xs, us = roll(x0, gain, pvec)

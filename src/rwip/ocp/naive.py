@@ -51,7 +51,7 @@ class OptiNaiveSolver(OcpSolver):
             opti.subject_to(X[:, k + 1] == F(X[:, k], U[:, k], P[NX:NX + N_PARAMS]))
         opti.subject_to(opti.bounded(-problem.u_max, ca.vec(U), problem.u_max))
         opti.subject_to(opti.bounded(-problem.phidot_max, ca.vec(X[4:6, 1:]), problem.phidot_max))
-        q, r = ca.DM(problem.Q), ca.DM(problem.R)
+        q, r = ca.DM(problem.objective_q), ca.DM(problem.R)
         J = problem.dt * (ca.sum2(ca.mtimes(q.T, X * X)) + ca.sum2(ca.mtimes(r.T, U * U)))
         if problem.terminal == "lqr":
             xn = X[:, n]

@@ -112,6 +112,11 @@ class OcpProblem:
         stabilising feedback up to its last step instead of letting the state drift.
         The reported cost (:func:`rwip.criteria.trajectory_cost`) is the thesis's in
         both cases.
+    expert_Q : sequence of float, (6,), or None
+        State weights the optimisation uses instead of ``Q`` (``ocp.expert_Q``), in the
+        stage cost, the terminal Riccati design and the LQR guess; ``Q`` stays the
+        weight of every reported cost. None (the thesis): the optimisation's weights
+        are ``Q``.
 
     Attributes
     ----------
@@ -127,6 +132,7 @@ class OcpProblem:
     phidot_max: float
     substeps: int
     terminal: str
+    expert_Q: tuple[float, ...] | None
     n_steps: int = field(init=False)
 
     def __post_init__(self) -> None:
@@ -135,6 +141,10 @@ class OcpProblem:
         object.__setattr__(self, "n_steps", _validated_grid(float(self.horizon), float(self.dt)))
         if len(self.Q) != 6 or any(q < 0 for q in self.Q):
             raise ConfigError("ocp.Q", f"must be 6 weights >= 0 (got {list(self.Q)})")
+        if self.expert_Q is not None:
+            object.__setattr__(self, "expert_Q", tuple(float(v) for v in self.expert_Q))
+            if len(self.expert_Q) != 6 or any(q < 0 for q in self.expert_Q):
+                raise ConfigError("ocp.expert_Q", f"must be 6 weights >= 0 or null (got {list(self.expert_Q)})")
         if len(self.R) != 2 or any(r <= 0 for r in self.R):
             raise ConfigError("ocp.R", f"must be 2 weights > 0 (got {list(self.R)})")
         if not self.u_max > 0:
@@ -155,6 +165,7 @@ class OcpProblem:
         kwargs = dict(
             horizon=ocp.horizon, dt=ocp.dt, Q=tuple(ocp.Q), R=tuple(ocp.R),
             u_max=ocp.u_max, phidot_max=ocp.phidot_max, substeps=ocp.rk4_substeps, terminal=ocp.terminal,
+            expert_Q=None if ocp.expert_Q is None else tuple(ocp.expert_Q),
         )
         kwargs.update(overrides)
         return cls(**kwargs)
@@ -162,8 +173,13 @@ class OcpProblem:
     # ------------------------------------------------------------------ helpers
     @property
     def q_diag(self) -> np.ndarray:
-        """Q diagonal, (6,)."""
+        """Q diagonal, (6,): the weights of the reported cost."""
         return np.asarray(self.Q)
+
+    @property
+    def objective_q(self) -> tuple[float, ...]:
+        """The state weights the optimisation uses, (6,): ``expert_Q``, else ``Q``."""
+        return self.Q if self.expert_Q is None else self.expert_Q
 
     @property
     def r_diag(self) -> np.ndarray:
@@ -228,4 +244,8 @@ class OcpProblem:
         """Hashable identity of the problem (what a compiled solver depends on)."""
         key = (round(self.horizon, 12), round(self.dt, 12), self.Q, self.R, self.u_max, self.phidot_max, self.substeps)
         # The thesis problem keeps its earlier key: existing shard manifests stay valid.
-        return key if self.terminal == "none" else (*key, ("terminal", self.terminal))
+        if self.terminal != "none":
+            key = (*key, ("terminal", self.terminal))
+        if self.objective_q != self.Q:
+            key = (*key, ("expert_Q", self.objective_q))
+        return key

@@ -81,11 +81,11 @@ def build_nlp(problem: OcpProblem) -> Nlp:
     # A serial map keeps the generated C one loop over N instead of N copies of RK4.
     Fmap = F.map(n, "serial")
     gaps = Fmap(Xprev, U, ca.repmat(prm, 1, n)) - X
-    q = ca.DM(problem.Q)
+    q = ca.DM(problem.objective_q)
     r = ca.DM(problem.R)
     dt = problem.dt
     f = dt * (ca.dot(x0 * x0, q) + ca.sum2(ca.mtimes((X * X).T, q).T) + ca.sum2(ca.mtimes((U * U).T, r).T))
-    h_diag = 2.0 * dt * np.tile(np.concatenate([problem.R, problem.Q]), n)
+    h_diag = 2.0 * dt * np.tile(np.concatenate([problem.R, problem.objective_q]), n)
     if problem.terminal == "lqr":
         xn = X[:, n - 1]
         f = f - dt * ca.dot(xn * xn, q) + ca.bilin(terminal_matrix(P), xn, xn)

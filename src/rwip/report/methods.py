@@ -180,11 +180,19 @@ def methods_text(cfg: RwipConfig) -> str:
 
 
 def _expert(ocp: Any) -> str:
-    """Which expert made the data: the thesis's OCP or the stabilising one."""
+    """Which expert made the data: the thesis's OCP or the stabilising one, its own weights
+    and whether its optimum is bounded to the final window."""
     if ocp.terminal == "lqr":
-        return ("the stabilising expert, `ocp.terminal: lqr`: the final state weighted by each plant's own "
+        text = ("the stabilising expert, `ocp.terminal: lqr`: the final state weighted by each plant's own "
                 "discrete Riccati solution; `ocp=thesis_4s` is the thesis's problem")
-    return "the thesis's exact problem, `ocp.terminal: none`, no terminal weight"
+    else:
+        text = "the thesis's exact problem, `ocp.terminal: none`, no terminal weight"
+    if ocp.expert_Q is not None:
+        text += (f"; it optimises its own state weights `ocp.expert_Q` = diag({', '.join(f'{v:g}' for v in ocp.expert_Q)})"
+                 " (every cost reported here is the thesis's Q)")
+    if ocp.window_box:
+        text += "; its optimum is bounded to the final window where that is feasible (`ocp.window_box`)"
+    return text
 
 
 def _aggregation(cfg: Any) -> str:
