@@ -66,7 +66,7 @@ class OcpSection(Section):
     rk4_substeps: int = Field(ge=1, le=10)
     Q: list[float] = Field(min_length=6, max_length=6)
     R: list[float] = Field(min_length=2, max_length=2)
-    expert_Q: list[float] | None = Field(default=None, min_length=6, max_length=6,
+    expert_Q: list[float] | None = Field(min_length=6, max_length=6,
                                          description="state weights the expert optimises instead of Q (every "
                                                      "reported cost stays Q's); null: Q")
     u_max: float = Field(gt=0)
