@@ -9,7 +9,8 @@ state weighted by the plant's own Riccati cost-to-go, ``ocp.terminal=lqr``), eit
 ``:box`` (the success criterion's final window imposed as bounds, as the ceiling does,
 tightened by ``robustness.ceiling.tighten``; H = ``ocp.horizon`` only), either with ``:qF`` (the
 expert optimises ``ocp.expert_Q`` = Q with the weights of the angles and their rates times F;
-the reported cost stays the thesis's) — keeps the first ``ocp.horizon`` seconds
+without it the thesis's own weights, whatever ``ocp.expert_Q`` says; the reported cost
+stays the thesis's) — keeps the first ``ocp.horizon`` seconds
 of the optimum (what data generation would imitate), and checks the success criterion
 on that part's final window. The nominal plant is the identified one
 (``data/identify/plant.yaml``, as the pipeline uses it) unless ``--plant config`` (the

@@ -107,7 +107,7 @@ class OcpProblem:
     terminal : {"none", "lqr"}
         ``none`` (the thesis): the final state is weighted by ``dt·Q`` like every other.
         ``lqr``: the final state is weighted by ``P``, the discrete Riccati solution of
-        *each plant's own* linearisation with the stage weights ``dt·Q``, ``dt·R``
+        *each plant's own* linearisation with the stage weights ``dt·Q`` (``dt·expert_Q`` when set), ``dt·R``
         (the infinite-horizon cost-to-go), so the finite-horizon optimum stays a
         stabilising feedback up to its last step instead of letting the state drift.
         The reported cost (:func:`rwip.criteria.trajectory_cost`) is the thesis's in
@@ -171,11 +171,6 @@ class OcpProblem:
         return cls(**kwargs)
 
     # ------------------------------------------------------------------ helpers
-    @property
-    def q_diag(self) -> np.ndarray:
-        """Q diagonal, (6,): the weights of the reported cost."""
-        return np.asarray(self.Q)
-
     @property
     def objective_q(self) -> tuple[float, ...]:
         """The state weights the optimisation uses, (6,): ``expert_Q``, else ``Q``."""
