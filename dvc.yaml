@@ -169,6 +169,7 @@ stages:
     foreach:
       fnn_nominal: {arch: fnn}
       rnn_nominal: {arch: rnn}
+      fnn_robust: {arch: fnn}
       lstm_robust: {arch: lstm}
     do:
       cmd: python -m rwip.stages.train --config-dir . --config-name params key=${key}
@@ -246,6 +247,7 @@ stages:
       - data/clean/perturbed/test_meta.parquet
       - models/fnn_nominal
       - models/rnn_nominal
+      - models/fnn_robust
       - models/lstm_robust
       - src/rwip/plant
       - src/rwip/policies
@@ -351,6 +353,7 @@ stages:
       - data/ceiling/meta
       - models/fnn_nominal
       - models/rnn_nominal
+      - models/fnn_robust
       - models/lstm_robust
       - src/rwip/evaluation
       - src/rwip/plant
@@ -381,6 +384,7 @@ stages:
     deps:
       - data/identify/plant.yaml
       - models/fnn_nominal
+      - models/fnn_robust
       - models/lstm_robust
       - src/rwip/report/thesis_values.yaml
       - src/rwip/plant
@@ -433,6 +437,7 @@ stages:
       - data/clean/perturbed/rules.csv
       - models/fnn_nominal/metrics.json
       - models/rnn_nominal/metrics.json
+      - models/fnn_robust/metrics.json
       - models/lstm_robust/metrics.json
       - reports/evaluate/metrics.json
       - reports/evaluate/tables
@@ -494,4 +499,5 @@ plots:
       y:
         models/fnn_nominal/curve.csv: [train_loss, val_loss]
         models/rnn_nominal/curve.csv: [train_loss, val_loss]
+        models/fnn_robust/curve.csv: [train_loss, val_loss]
         models/lstm_robust/curve.csv: [train_loss, val_loss]

@@ -169,16 +169,25 @@ train:
       nominal: 4800
       perturbed: 0
       aggregate: false
+      max_epochs: null
     rnn_nominal:
       arch: rnn
       nominal: 4800
       perturbed: 0
       aggregate: false
+      max_epochs: null
+    fnn_robust:
+      arch: fnn
+      nominal: 2000
+      perturbed: 7000
+      aggregate: true
+      max_epochs: null
     lstm_robust:
       arch: lstm
       nominal: 2000
       perturbed: 7000
-      aggregate: true
+      aggregate: false
+      max_epochs: 30
 evaluate:
   policies:
   - free
@@ -188,6 +197,7 @@ evaluate:
   - mpc
   - fnn_nominal
   - rnn_nominal
+  - fnn_robust
   - lstm_robust
   extra_policies: []
   sets:
@@ -208,7 +218,7 @@ evaluate:
   roles:
     nominal_nn: fnn_nominal
     rnn_nn: rnn_nominal
-    robust_nn: lstm_robust
+    robust_nn: fnn_robust
   response_traj: 0
   backend: onnx
   torch_threads: 1
@@ -315,6 +325,7 @@ rig:
     n_positions: 10
     policies:
     - fnn_nominal
+    - fnn_robust
     - lstm_robust
     duration: 4.0
     theta_max: 0.3

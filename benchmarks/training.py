@@ -70,7 +70,8 @@ def loop_rate(cfg, arch: str, train: WindowSet | SequenceSet, val: WindowSet | S
         net.set_scaling(*train.feature_stats())
         # One epoch of the configured loop at this batch and chunk, selected by validation loss: no
         # closed-loop checks in the timing.
-        settings = dataclasses.replace(FitSettings.from_config(cfg, arch), epochs=1, batch_size=batch, chunk=chunk,
+        job = next(j for j in cfg.train.jobs.values() if j.arch == arch)  # the configured job of this arch
+        settings = dataclasses.replace(FitSettings.from_config(cfg, job), epochs=1, batch_size=batch, chunk=chunk,
                                        select="val_loss", patience=0, progress=False)
         res = fit(net, train, val, settings)
         rates.append(res.samples_per_s)

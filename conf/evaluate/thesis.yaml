@@ -3,7 +3,7 @@
 # (the LQR of each test plant's own linearisation: an oracle),
 # ocp_replay (the OCP's open-loop currents), mpc (receding-horizon OCP); any other
 # name is a trained model under models/<name>.
-policies: [free, lqr, lqr_true, ocp_replay, mpc, fnn_nominal, rnn_nominal, lstm_robust]
+policies: [free, lqr, lqr_true, ocp_replay, mpc, fnn_nominal, rnn_nominal, fnn_robust, lstm_robust]
 extra_policies: []      # paths to TorchScript (.pt) / ONNX (.onnx) files or model folders
 sets: [nominal, perturbed]
 n_test: 500             # first n_test held-out trajectories of each set
@@ -22,7 +22,8 @@ mpc:
 roles:                  # which policy stands for which thesis network
   nominal_nn: fnn_nominal
   rnn_nn: rnn_nominal
-  robust_nn: lstm_robust
+  robust_nn: fnn_robust     # the thesis's robust NN is an LSTM (lstm_robust here): on this expert's data
+                          # an FNN is far more robust (docs/training.md)
 response_traj: 0        # nominal test trajectory shown in Figs 4-3/4-4
 backend: onnx            # runtime of trained models/<name> folders: onnx | torchscript | torch
 torch_threads: 1        # torch intra-op threads (0: torch's default); 1 is fastest for

@@ -48,7 +48,7 @@ sysid:
 trials:
   masses_g: [0, 100, 200, 300]
   n_positions: 10
-  policies: [fnn_nominal, lstm_robust]
+  policies: [fnn_nominal, fnn_robust, lstm_robust]
   duration: 4.0             # s
   theta_max: 0.3            # rad, initial positions uniform in [-theta_max, theta_max]^2
   seed: 5

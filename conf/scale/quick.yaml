@@ -14,6 +14,7 @@ train:
   jobs:
     fnn_nominal: {nominal: 40}
     rnn_nominal: {nominal: 40}
+    fnn_robust: {nominal: 20, perturbed: 60}
     lstm_robust: {nominal: 20, perturbed: 60}
 evaluate:
   n_test: 20

@@ -39,7 +39,15 @@ parallel_jobs: 2         # jobs trained at once: the first train stage that runs
                          # out-of-date jobs, each in its own process and work folder, and their stages then
                          # only export (rwip.training.concurrent; the same weights as one at a time, tested).
                          # 1: one job per stage, one after another
-jobs:
-  fnn_nominal: {arch: fnn, nominal: 4800, perturbed: 0, aggregate: false}
-  rnn_nominal: {arch: rnn, nominal: 4800, perturbed: 0, aggregate: false}
-  lstm_robust: {arch: lstm, nominal: 2000, perturbed: 7000, aggregate: true}
+jobs:                    # first n trajectories of each clean training set; aggregate: run train.aggregate
+                         # after the first fit; max_epochs: a cap on train.epochs for this job (null: none)
+  fnn_nominal: {arch: fnn, nominal: 4800, perturbed: 0, aggregate: false, max_epochs: null}
+  rnn_nominal: {arch: rnn, nominal: 4800, perturbed: 0, aggregate: false, max_epochs: null}
+  # The robust NN (evaluate.roles.robust_nn): an FNN on the changed-parameter data plus the aggregation
+  # round. On the default expert's data it settles 98.2 % of the changed-parameter benchmark states against
+  # the LSTM's 86.0 % on the same data (docs/training.md, "Measured at thesis scale (2026-12-17, night)").
+  fnn_robust: {arch: fnn, nominal: 2000, perturbed: 7000, aggregate: true, max_epochs: null}
+  # The thesis's robust network, an LSTM on the same data, kept for the comparison. No aggregation round
+  # (25 min at thesis scale) and at most 30 epochs (65-100 s each here): its closed-loop validation success
+  # stayed within 81-92 % over 20 epochs on the default expert's data.
+  lstm_robust: {arch: lstm, nominal: 2000, perturbed: 7000, aggregate: false, max_epochs: 30}

@@ -31,6 +31,7 @@ SHORT = [
     "model.lstm.hidden=16", "model.lstm.head=[16]", "model.lstm.dropout=0.0", "model.lstm.chunk=0",
     "train.aggregate.rollouts=6", "train.aggregate.label_every=20", "train.aggregate.shard_size=2",
     "train.aggregate.rounds=1", "train.aggregate.epochs=2", "train.parallel_jobs=1",
+    "train.jobs.lstm_robust.aggregate=true",  # the sequences' aggregation (conf's aggregating job is an FNN)
 ]
 
 

@@ -84,7 +84,7 @@ def _data(paths: Paths, cfg, rng) -> None:
             "rejected": {r["rule"]: int(r["rejected"]) for r in result.table.to_dict("records")},
             "wall_time_s": 1.5})
     for job, arch, nom, pert in (("fnn_nominal", "fnn", 40, 0), ("rnn_nominal", "rnn", 40, 0),
-                                 ("lstm_robust", "lstm", 20, 60)):
+                                 ("fnn_robust", "fnn", 20, 60), ("lstm_robust", "lstm", 20, 60)):
         write_json(paths.model(job, write=True) / "metrics.json", {
             "arch": arch, "epochs": 3, "best_epoch": 2, "best_val_loss": 0.01, "n_traj_nominal": nom,
             "n_traj_perturbed": pert, "train_time_s": 3.0, "device": "cpu", "parity_onnx": 1e-7,
@@ -96,7 +96,7 @@ def _evaluate(paths: Paths, cfg, rng) -> pd.DataFrame:
     ev = cfg.evaluate
     frames = []
     rates = {"free": 0.1, "lqr": 0.8, "ocp_replay": 1.0, "fnn_nominal": 0.9, "rnn_nominal": 0.85,
-             "lstm_robust": 0.95}
+             "fnn_robust": 0.95, "lstm_robust": 0.9}
     for policy, p in rates.items():
         for s in ev.sets:
             n = ev.n_test
@@ -114,7 +114,7 @@ def _evaluate(paths: Paths, cfg, rng) -> pd.DataFrame:
         _write_table(table, out / "tables", name, {"table": name, **meta})
     write_json(out / "metrics.json", _finite({"policies": summarize(results), "n_test": ev.n_test,
                                               "wall_time_s": 30.0}))
-    eval_figures.cost_histogram(results, ["fnn_nominal", "lstm_robust"], list(ev.sets), out / "figures" / "fig_4_5.png")
+    eval_figures.cost_histogram(results, ["fnn_nominal", "fnn_robust"], list(ev.sets), out / "figures" / "fig_4_5.png")
     sub = results[(results.policy == "lqr") & (results.set == "nominal")]
     eval_figures.success_plane(sub, out / "figures" / "plane_lqr_nominal.png", "lqr")
     return results
@@ -123,17 +123,17 @@ def _evaluate(paths: Paths, cfg, rng) -> pd.DataFrame:
 def _rig(paths: Paths, cfg) -> None:
     """``data/rig_trials``: Tables 4.5 and 4.6 (rig.trials' own table functions)."""
     rows = []
-    for policy in ("fnn_nominal", "lstm_robust", "lqr"):
+    for policy in ("fnn_nominal", "fnn_robust", "lqr"):
         for mass in (0, 100, 200, 300):
             for i in range(2):
-                ok = mass < 200 or i == 0 and policy == "lstm_robust"
+                ok = mass < 200 or i == 0 and policy == "fnn_robust"
                 rows.append({"policy": policy, "mass_g": mass, "position": i, "success": ok,
                              "completed": not (mass == 300 and i == 1), "cost": 2.0 + mass / 100 + i})
     results = pd.DataFrame(rows)
     roles = trials.thesis_roles(cfg)
     out = paths.rig_trials(write=True)
     out.mkdir(parents=True, exist_ok=True)
-    policies = ["fnn_nominal", "lstm_robust", "lqr"]
+    policies = ["fnn_nominal", "fnn_robust", "lqr"]
     for name, df in (("table_4_5", trials.table_4_5(results, policies, roles)),
                      ("table_4_6", trials.table_4_6(results, policies, roles))):
         df.to_csv(out / f"{name}.csv", index=False)
@@ -264,11 +264,11 @@ def test_thesis_columns_come_from_the_thesis_values_file(project, tmp_path):
 def test_rates_carry_wilson_intervals(project, tmp_path):
     root, cfg, results = project
     result = build_report(cfg, Paths.tracked(root), tmp_path / "out")
-    sub = results[(results.policy == "lstm_robust") & (results.set == "perturbed")]
+    sub = results[(results.policy == "fnn_robust") & (results.set == "perturbed")]
     k, n = int(sub.success.sum()), len(sub)
     lo, hi = wilson_interval(k, n)
     t44 = result.built["4.4"].table.frame
-    row = t44[(t44.policy == "lstm_robust") & (t44.parameters == "changed parameters")].iloc[0]
+    row = t44[(t44.policy == "fnn_robust") & (t44.parameters == "changed parameters")].iloc[0]
     assert row["95 % CI"] == f"[{100 * lo:.1f}, {100 * hi:.1f}] %"
     assert row["successes"] == k and row["n"] == n
     # Tables 4.2/4.3 count failures over the first table_n.
@@ -359,3 +359,16 @@ def test_methods_name_the_expert_that_made_the_data_and_the_aggregation():
     assert "ocp.expert_Q" not in thesis and "ocp.window_box" not in thesis
     fast = methods_text(compose(["plant.source=config", "ocp.expert_Q=[1e6,1e6,1e4,2e3,0.01,0.01]"]))
     assert "`ocp.expert_Q` = diag(1e+06, 1e+06, 10000, 2000, 0.01, 0.01)" in fast
+
+
+def test_methods_say_which_network_stands_in_each_role_where_it_is_not_the_thesis_s():
+    from rwip.config import compose
+    from rwip.report.methods import methods_text
+
+    fnn = methods_text(compose(["plant.source=config", "evaluate.roles.robust_nn=fnn_robust"]))
+    assert "robust NN = `fnn_robust` (an FNN; the thesis's is an LSTM)" in fnn
+    assert "nominal NN = `fnn_nominal`," in fnn  # the thesis's architecture: named plainly
+    lstm = methods_text(compose(["plant.source=config", "evaluate.roles.robust_nn=lstm_robust"]))
+    assert "robust NN = `lstm_robust`." in lstm and "the thesis's is" not in lstm
+    builtin = methods_text(compose(["plant.source=config", "evaluate.roles.robust_nn=lqr_true"]))
+    assert "robust NN = `lqr_true`." in builtin  # not a training job

@@ -22,7 +22,8 @@ from .training_sets import write_lqr_sets
 TWO = [
     "plant.source=config", "tracking.enabled=false", "train.epochs=2", "train.batch_size=128",
     "train.num_threads=1", "train.device=cpu", "train.drop_final=0", "train.aggregate.rounds=0",
-    "train.parallel_jobs=2", "~train.jobs.rnn_nominal",
+    "train.parallel_jobs=2", "~train.jobs.rnn_nominal", "~train.jobs.fnn_robust", "train.jobs.lstm_robust.max_epochs=null",
+    "train.jobs.lstm_robust.aggregate=true",  # aggregating (train.aggregate.rounds=0 runs no round)
     "model.fnn.hidden=[32,32]", "model.lstm.hidden=16", "model.lstm.head=[16,16]",
     "train.jobs.fnn_nominal.nominal=12", "train.jobs.lstm_robust.nominal=6", "train.jobs.lstm_robust.perturbed=10",
 ]
@@ -104,6 +105,10 @@ def test_only_out_of_date_jobs_are_planned(cfg, data, alone):
     # What decides only when to stop changes the finished model too.
     longer = compose([*TWO, "train.epochs=3"])
     assert ahead_plan(longer, "lstm_robust", alone) == ["lstm_robust", "fnn_nominal"]
+    # A job's epoch cap is its alone: capped at the old count, fnn_nominal is up to date.
+    one_longer = compose([*TWO, "train.epochs=3", "train.jobs.fnn_nominal.max_epochs=2"])
+    assert ahead_plan(one_longer, "fnn_nominal", alone) == ["lstm_robust"]
+    assert job_identity(one_longer, "lstm_robust", alone) == job_identity(longer, "lstm_robust", alone)
     # One at a time, or a run by hand (writing under its own folder): no plan.
     assert ahead_plan(compose([*TWO, "train.epochs=3", "train.parallel_jobs=1"]), "lstm_robust", alone) == []
     assert ahead_plan(longer, "lstm_robust", Paths(alone.read_root, alone.read_root / "hydra-run")) == []

@@ -29,7 +29,8 @@ PIN = [
     "model.lstm.window=3", "model.lstm.with_currents=false", "model.lstm.mode=stateful", "model.lstm.chunk=20",
     "train.jobs.fnn_nominal.nominal=8", "train.jobs.fnn_nominal.perturbed=0", "train.jobs.fnn_nominal.aggregate=false",
     "train.jobs.lstm_robust.nominal=4", "train.jobs.lstm_robust.perturbed=4",
-    "train.jobs.lstm_robust.aggregate=false",
+    "train.jobs.lstm_robust.aggregate=false", "train.jobs.fnn_nominal.max_epochs=null",
+    "train.jobs.lstm_robust.max_epochs=null",
 ]
 #: A plausible plant (PARAM_COLUMNS order), written literally: the data's fingerprint
 #: must not depend on the plant's defaults in code or conf.
@@ -96,13 +97,14 @@ def test_resume_identity_and_its_hash_are_pinned(root, tmp_path, name, over, ide
     data = load_job_data({s: root / "data/clean" / s for s in ("nominal", "perturbed")},
                          {"nominal": job.nominal, "perturbed": job.perturbed})
     got = resume_identity(cfg, job, build_network(cfg, job.arch), data, torch.device("cpu"),
-                          FitSettings.from_config(cfg, job.arch), None)
+                          FitSettings.from_config(cfg, job), None)
     assert got == identity
     assert params_hash(identity) == pinned
     assert _checkpoint_hash(root, tmp_path, cfg, name) == pinned
-    # Neither the epochs nor the patience nor the aggregation rounds restart the first fit.
+    # Neither the epochs (the job's own included) nor the patience nor the aggregation rounds
+    # restart the first fit.
     later = compose(PIN + over + ["train.epochs=2", "train.select.patience=5", "train.aggregate.rounds=3",
-                                  "train.num_threads=0"])
+                                  "train.num_threads=0", f"train.jobs.{name}.max_epochs=1"])
     assert _checkpoint_hash(root, tmp_path, later, name) == pinned
 
 
@@ -124,16 +126,21 @@ def test_closed_loop_selection_adds_its_rollout_settings_to_the_identity(root, t
 
 
 # ------------------------------------------------------------------ settings from conf/ only
-@pytest.mark.parametrize("arch, over, chunk", [
-    ("fnn", [], None), ("lstm", [], "lstm"), ("rnn", [], "rnn"), ("lstm", ["model.lstm.mode=window"], None),
+@pytest.mark.parametrize("name, over, chunk", [
+    ("fnn_nominal", [], None), ("lstm_robust", [], "lstm"), ("rnn_nominal", [], "rnn"),
+    ("lstm_robust", ["model.lstm.mode=window"], None),
 ])
-def test_fit_settings_are_the_configurations(arch, over, chunk):
-    cfg = compose(over)
+def test_fit_settings_are_the_configurations(name, over, chunk):
+    # Every job's cap pinned here so that the known answer does not depend on conf's: no cap,
+    # a cap above train.epochs (no effect) and one below it.
+    cfg = compose(over + ["train.epochs=9", "train.jobs.fnn_nominal.max_epochs=null",
+                          "train.jobs.rnn_nominal.max_epochs=20", "train.jobs.lstm_robust.max_epochs=4"])
     tc = cfg.train
-    want = FitSettings(optimizer=tc.optimizer, lr=tc.lr, epochs=tc.epochs, batch_size=tc.batch_size, seed=tc.seed,
+    want = FitSettings(optimizer=tc.optimizer, lr=tc.lr, epochs=4 if name == "lstm_robust" else 9,
+                       batch_size=tc.batch_size, seed=tc.seed,
                        chunk=getattr(cfg.model, chunk).chunk if chunk else 0, select=tc.select.by,
                        check_every=tc.select.every, patience=tc.select.patience)
-    assert FitSettings.from_config(cfg, arch) == want
+    assert FitSettings.from_config(cfg, tc.jobs[name]) == want
 
 
 def test_no_code_default_shadows_the_training_configuration():

@@ -41,6 +41,12 @@ class TrainJob(Section):
     nominal: int = Field(ge=0, description="first n trajectories of data/clean/nominal/train.parquet")
     perturbed: int = Field(ge=0, description="first n trajectories of data/clean/perturbed/train.parquet")
     aggregate: bool = Field(description="closed-loop data aggregation (train.aggregate) after the first fit")
+    max_epochs: int | None = Field(ge=1, description="at most this many epochs in this job's first fit "
+                                   "(a budget cap below train.epochs); null: train.epochs")
+
+    def epochs_of(self, train_epochs: int) -> int:
+        """The job's epoch count: ``train.epochs``, capped at its own ``max_epochs``."""
+        return train_epochs if self.max_epochs is None else min(train_epochs, self.max_epochs)
 
     @model_validator(mode="after")
     def _enough(self) -> "TrainJob":

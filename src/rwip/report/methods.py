@@ -169,7 +169,8 @@ def methods_text(cfg: RwipConfig) -> str:
             f"- **Evaluation** (`evaluate`): policies {', '.join(ev.policies + ev.extra_policies)} on the first "
             f"{ev.n_test} test trajectories of {', '.join(ev.sets)} (Tables 4.2/4.3: the first {ev.table_n}); "
             f"MPC on the first {ev.mpc.n_traj} with a {ev.mpc.horizon:g} s horizon. Roles: nominal NN = "
-            f"`{roles.nominal_nn}`, RNN nominal NN = `{roles.rnn_nn}`, robust NN = `{roles.robust_nn}`. Each "
+            f"{_role(cfg, roles.nominal_nn, 'fnn')}, RNN nominal NN = {_role(cfg, roles.rnn_nn, 'rnn')}, robust NN = "
+            f"{_role(cfg, roles.robust_nn, 'lstm')}. Each "
             "trajectory runs on its own plant (its set's parameters); rates carry Wilson 95 % score intervals.",
             f"- **Rig trials** (`rig.trials`): {', '.join(rc.trials.policies)} from {rc.trials.n_positions} "
             f"initial positions (|θ| ≤ {rc.trials.theta_max:g} rad, at rest) with "
@@ -193,6 +194,15 @@ def _expert(ocp: Any) -> str:
     if ocp.window_box:
         text += "; its optimum is bounded to the final window where that is feasible (`ocp.window_box`)"
     return text
+
+
+def _role(cfg: Any, policy: str, thesis_arch: str) -> str:
+    """A role's policy, with its network where it is not the thesis's (``fnn``, ``rnn``,
+    ``lstm``): the thesis's robust NN is an LSTM, this project's default an FNN."""
+    job = cfg.train.jobs.get(policy)
+    if job is None or job.arch == thesis_arch:
+        return f"`{policy}`"
+    return f"`{policy}` (an {job.arch.upper()}; the thesis's is an {thesis_arch.upper()})"
 
 
 def _aggregation(cfg: Any) -> str:

@@ -91,7 +91,7 @@ def out_of_date(cfg: RwipConfig, paths: Paths, names: Sequence[str]) -> list[str
 def expected_cost(cfg: RwipConfig, name: str) -> float:
     """A job's relative training cost: trajectories × epochs × the architecture's cost."""
     job = cfg.train.jobs[name]
-    return (job.nominal + job.perturbed) * cfg.train.epochs * ARCH_COST.get(job.arch, 1.0)
+    return (job.nominal + job.perturbed) * job.epochs_of(cfg.train.epochs) * ARCH_COST.get(job.arch, 1.0)
 
 
 def longest_first_makespan(durations: Sequence[float], workers: int) -> float:

@@ -205,7 +205,9 @@ def resume_identity(cfg: RwipConfig, job: TrainJob, net: PolicyNet, data: Imitat
     """
     tc = cfg.train
     identity = {
-        "job": job.model_dump(), "arch": net.spec(), "data": data.fingerprint(),
+        # The job's epoch cap, like train.epochs, only says when to stop (and leaving it
+        # out keeps the hash of the jobs trained before the key existed).
+        "job": job.model_dump(exclude={"max_epochs"}), "arch": net.spec(), "data": data.fingerprint(),
         # Patience, like the epoch count, only says when to stop: a resume may change it.
         # The aggregation rounds come after the first fit and have identities of their own:
         # changing them must not restart it (measured: rounds 2 -> 1 retrained from scratch).
@@ -230,7 +232,7 @@ def model_identity(cfg: RwipConfig, job: TrainJob, identity: dict[str, Any]) -> 
     what this configuration would train (:mod:`rwip.training.concurrent`).
     """
     tc = cfg.train
-    full = {"resume": identity, "epochs": tc.epochs, "patience": tc.select.patience, "num_threads": tc.num_threads}
+    full = {"resume": identity, "epochs": job.epochs_of(tc.epochs), "patience": tc.select.patience, "num_threads": tc.num_threads}
     if job.aggregate and tc.aggregate.rounds > 0:
         full["aggregate"] = tc.aggregate.model_dump()
         full["expert"] = cfg.ocp.model_dump()
@@ -244,7 +246,7 @@ def job_identity(cfg: RwipConfig, name: str, paths: Paths) -> str:
     device = resolve_device(cfg.train.device)
     net = build_network(cfg, job.arch)
     data = job_data(job, paths)
-    settings = FitSettings.from_config(cfg, job.arch)
+    settings = FitSettings.from_config(cfg, job)
     return model_identity(cfg, job, resume_identity(cfg, job, net, data, device, settings, check_settings(cfg)))
 
 
@@ -392,7 +394,7 @@ def fit_job(cfg: RwipConfig, name: str, paths: Paths, tracker: Tracker | None = 
     folders = JobFolders.prepare(paths, name, outputs=not ahead)
     # The work folder is about to change: a finished training ahead no longer describes it.
     (folders.work / AHEAD_DONE).unlink(missing_ok=True)
-    settings = FitSettings.from_config(cfg, job.arch)
+    settings = FitSettings.from_config(cfg, job)
     check, rollout_settings = closed_loop_check(cfg, samples.check_set)
     identity = resume_identity(cfg, job, net, samples.data, device, settings, rollout_settings)
     log.info("train@%s: %s on %d + %d trajectories (%d + %d samples), %s", name, job.arch, len(samples.train_rows),

@@ -67,7 +67,7 @@ class FitSettings:
     optimizer: str
     #: ``train.lr``.
     lr: float
-    #: ``train.epochs``.
+    #: ``train.epochs``, capped at ``train.jobs.<job>.max_epochs``.
     epochs: int
     #: ``train.batch_size``: samples per optimiser step.
     batch_size: int
@@ -90,17 +90,20 @@ class FitSettings:
     check_initial: bool = False
 
     @classmethod
-    def from_config(cls, cfg: Any, arch: str) -> "FitSettings":
-        """The first fit's settings of a job of ``arch`` from the validated configuration.
+    def from_config(cls, cfg: Any, job: Any) -> "FitSettings":
+        """The first fit's settings of the ``train.jobs`` entry ``job`` from the validated
+        configuration.
 
-        ``train`` (optimiser, rate, epochs, batch, seed, ``select``) and, for a stateful
-        recurrent ``model.<arch>`` (``mode: stateful``), its ``chunk``; window networks
-        train on windows, chunk 0.
+        ``train`` (optimiser, rate, epochs, batch, seed, ``select``; the epochs capped
+        at the job's ``max_epochs``) and, for a stateful recurrent ``model.<arch>``
+        (``mode: stateful``), its ``chunk``; window networks train on windows, chunk 0.
         """
-        tc, sel, net = cfg.train, cfg.train.select, getattr(cfg.model, arch)
+        tc, sel, arch = cfg.train, cfg.train.select, job.arch
+        net = getattr(cfg.model, arch)
         # Stateful as rwip.policies.networks.network_from_config decides it.
         stateful = arch in ("rnn", "lstm") and getattr(net, "mode", "window") == "stateful"
-        return cls(optimizer=tc.optimizer, lr=tc.lr, epochs=tc.epochs, batch_size=tc.batch_size, seed=tc.seed,
+        return cls(optimizer=tc.optimizer, lr=tc.lr, epochs=job.epochs_of(tc.epochs), batch_size=tc.batch_size,
+                   seed=tc.seed,
                    chunk=net.chunk if stateful else 0, select=sel.by, check_every=sel.every, patience=sel.patience)
 
 
