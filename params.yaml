@@ -187,7 +187,7 @@ train:
       nominal: 2000
       perturbed: 7000
       aggregate: false
-      max_epochs: 30
+      max_epochs: 20
 evaluate:
   policies:
   - free

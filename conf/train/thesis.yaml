@@ -48,6 +48,6 @@ jobs:                    # first n trajectories of each clean training set; aggr
   # the LSTM's 86.0 % on the same data (docs/training.md, "Measured at thesis scale (2026-12-17, night)").
   fnn_robust: {arch: fnn, nominal: 2000, perturbed: 7000, aggregate: true, max_epochs: null}
   # The thesis's robust network, an LSTM on the same data, kept for the comparison. No aggregation round
-  # (25 min at thesis scale) and at most 30 epochs (65-100 s each here): its closed-loop validation success
+  # (25 min at thesis scale) and at most 20 epochs (65-100 s each here): its closed-loop validation success
   # stayed within 81-92 % over 20 epochs on the default expert's data.
-  lstm_robust: {arch: lstm, nominal: 2000, perturbed: 7000, aggregate: false, max_epochs: 30}
+  lstm_robust: {arch: lstm, nominal: 2000, perturbed: 7000, aggregate: false, max_epochs: 20}

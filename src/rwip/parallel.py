@@ -51,6 +51,37 @@ def default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+#: What a local worker logs, with a traceback, when its heartbeat meets the scheduler
+#: of this process already closing: the teardown of an interrupted stage, not an error.
+TEARDOWN_NOISE = "Failed to communicate with scheduler during heartbeat"
+
+
+class TeardownNoiseFilter(logging.Filter):
+    """Drops :data:`TEARDOWN_NOISE` records (installed on LocalCluster workers only,
+    whose scheduler lives in the stage's own process: if it is unreachable, the stage
+    is closing it)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return TEARDOWN_NOISE not in record.getMessage()
+
+
+def quiet_teardown_plugin() -> Any:
+    """A ``distributed.WorkerPlugin`` that installs :class:`TeardownNoiseFilter` on each
+    worker's ``distributed.worker`` logger (also on a worker its nanny restarts), so that
+    an interrupted stage prints its one line and no worker traceback after it."""
+    from distributed import WorkerPlugin
+
+    class QuietTeardown(WorkerPlugin):
+        name = "rwip-quiet-teardown"
+
+        def setup(self, worker: Any) -> None:
+            logger = logging.getLogger("distributed.worker")
+            if not any(isinstance(f, TeardownNoiseFilter) for f in logger.filters):
+                logger.addFilter(TeardownNoiseFilter())
+
+    return QuietTeardown()
+
+
 @contextlib.contextmanager
 def dask_client(parallel: Any) -> Iterator[Any]:
     """A ``distributed.Client`` for the ``parallel`` section; closed on exit.
@@ -107,6 +138,7 @@ def dask_client(parallel: Any) -> Iterator[Any]:
             else:
                 os.environ[k] = v
     client = Client(cluster)
+    client.register_plugin(quiet_teardown_plugin())
     log.info("dask: LocalCluster with %d worker(s) x %d thread(s)", n, parallel.threads_per_worker)
     try:
         yield client

@@ -226,6 +226,32 @@ def test_unit_weights_change_nothing_and_zero_weights_hide_their_targets(cfg, ki
 
 
 # ------------------------------------------------------------------ a job's rounds
+def test_the_default_robust_job_is_an_fnn_that_aggregates(tmp_path):
+    """conf's robust job (``fnn_robust``, no override of its ``aggregate``): the FNN's
+    round labels the visited steps and fine-tunes on them like the LSTM's below."""
+    from rwip.config import compose as compose_cfg
+    from rwip.stages._app import execute
+    from rwip.stages.train import run
+
+    assert compose_cfg(["plant.source=config"]).evaluate.roles.robust_nn == "fnn_robust"
+    over = [s for s in SHORT if not s.startswith("train.jobs.lstm_robust")] + [
+        "train.epochs=2", "train.batch_size=400", "train.select.by=val_loss", "model.fnn.hidden=[16]",
+        "train.jobs.fnn_robust.nominal=4", "train.jobs.fnn_robust.perturbed=6", "parallel.n_workers=1"]
+    x, u, p = lqr_rollouts(compose(over), 6, 1.0, seed=0)
+    write_clean_set(tmp_path / "data/clean/nominal", x, u, p, 0.01)
+    x, u, p = lqr_rollouts(compose(over), 8, 1.0, seed=1, perturbed=True)
+    write_clean_set(tmp_path / "data/clean/perturbed", x, u, p, 0.01, first_id=1000)
+    metrics = execute("train", run, compose_dict(over + ["key=fnn_robust"]), Paths.tracked(tmp_path),
+                      metrics_dir=lambda ctx: ctx.paths.model(ctx.key, write=True))
+    assert metrics["arch"] == "fnn" and metrics["aggregation_rounds"] == 1
+    r1 = metrics["aggregation"]["round_1"]
+    assert r1["rollouts"] == 6 and r1["labels"] == 6 * 5 and r1["label_failures"] == 0
+    steps = pd.concat(pd.read_parquet(f) for f in sorted((tmp_path / "data/aggregate/fnn_robust/round-01/steps")
+                                                         .glob("shard-*.parquet")))
+    assert int(steps["u1"].notna().sum()) == 30
+    assert list(pd.read_csv(tmp_path / "models/fnn_robust/curve.csv")["epoch"]) == [1, 2, 3, 4]
+
+
 def test_training_job_aggregates_fine_tunes_and_records_its_rounds(cfg, tmp_path):
     from rwip.stages._app import execute
     from rwip.stages.train import run
