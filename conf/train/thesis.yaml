@@ -22,7 +22,8 @@ select:                 # which epoch becomes the model (rwip.training.selection
 aggregate:               # closed-loop data aggregation (DAgger) of the jobs with `aggregate: true`
                          # (rwip.training.aggregate; docs/training.md, "Closed-loop data aggregation")
   rounds: 1              # each: roll the network out, label the visited states with the expert, fine-tune;
-                         # one round costs ~25 min at thesis scale on 2 shared cores (docs/training.md)
+                         # one round costs ~14 min for fnn_robust at thesis scale on 2 shared cores, ~25 for an
+                         # LSTM job (docs/training.md)
   rollouts: 200          # closed-loop rollouts per round, random states, plants from `plants`
   label_every: 20        # control steps between expert labels along a rollout (0.2 s; ~0.1 s a label)
   epochs: 10             # fine-tuning epochs per round, kept by train.select like the first fit
