@@ -19,7 +19,9 @@ import yaml
 
 from rwip.workspace import copy_worktree
 
-pytestmark = pytest.mark.integration
+# The quick `dvc repro` behind these tests takes minutes: with the four training jobs the default
+# run passed 15 min (17 min 48 s at 1a62f58), so they run in the slow pass of .ci/run.
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 
 
