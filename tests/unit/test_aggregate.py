@@ -229,11 +229,10 @@ def test_unit_weights_change_nothing_and_zero_weights_hide_their_targets(cfg, ki
 def test_the_default_robust_job_is_an_fnn_that_aggregates(tmp_path):
     """conf's robust job (``fnn_robust``, no override of its ``aggregate``): the FNN's
     round labels the visited steps and fine-tunes on them like the LSTM's below."""
-    from rwip.config import compose as compose_cfg
     from rwip.stages._app import execute
     from rwip.stages.train import run
 
-    assert compose_cfg(["plant.source=config"]).evaluate.roles.robust_nn == "fnn_robust"
+    assert compose(["plant.source=config"]).evaluate.roles.robust_nn == "fnn_robust"
     over = [s for s in SHORT if not s.startswith("train.jobs.lstm_robust")] + [
         "train.epochs=2", "train.batch_size=400", "train.select.by=val_loss", "model.fnn.hidden=[16]",
         "train.jobs.fnn_robust.nominal=4", "train.jobs.fnn_robust.perturbed=6", "parallel.n_workers=1"]
