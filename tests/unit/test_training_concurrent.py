@@ -13,7 +13,8 @@ from rwip.config import compose
 from rwip.config.load import compose_dict
 from rwip.paths import Paths
 from rwip.training import train_job
-from rwip.training.concurrent import ahead_plan, longest_first_makespan, recorded_identity, train_ahead
+from rwip.training.concurrent import (ahead_plan, expected_cost, longest_first, longest_first_makespan,
+                                      recorded_identity, train_ahead)
 from rwip.training.job import job_identity
 
 from .training_sets import write_lqr_sets
@@ -112,6 +113,24 @@ def test_only_out_of_date_jobs_are_planned(cfg, data, alone):
     # One at a time, or a run by hand (writing under its own folder): no plan.
     assert ahead_plan(compose([*TWO, "train.epochs=3", "train.parallel_jobs=1"]), "lstm_robust", alone) == []
     assert ahead_plan(longer, "lstm_robust", Paths(alone.read_root, alone.read_root / "hydra-run")) == []
+
+
+def test_the_thesis_jobs_start_with_the_aggregating_one_as_their_measured_times_rank_them():
+    # Measured at thesis scale (docs/training.md): fnn_robust 38 min (14 of them its round),
+    # lstm_robust ~25 min at 20 epochs, rnn_nominal 18 min, fnn_nominal 7.5 min. A cost of
+    # trajectories x epochs x architecture alone put the RNN and LSTM first and the
+    # robust FNN, the longest, third.
+    thesis = compose([])
+    assert longest_first(thesis, list(thesis.train.jobs)) == ["fnn_robust", "lstm_robust", "rnn_nominal",
+                                                               "fnn_nominal"]
+    # The round is what makes it the longest: without it, it trains like a larger fnn_nominal.
+    no_round = compose(["train.aggregate.rounds=0"])
+    assert longest_first(no_round, list(no_round.train.jobs))[:2] == ["lstm_robust", "fnn_robust"]
+    # Each round adds its labels and its fine-tuning, and only to the aggregating job.
+    two = compose(["train.aggregate.rounds=2"])
+    one_round = expected_cost(thesis, "fnn_robust") - expected_cost(no_round, "fnn_robust")
+    assert expected_cost(two, "fnn_robust") - expected_cost(thesis, "fnn_robust") > one_round > 0
+    assert expected_cost(two, "fnn_nominal") == expected_cost(no_round, "fnn_nominal")
 
 
 def test_a_sibling_whose_data_cannot_be_read_is_left_to_its_own_stage(cfg, data, tmp_path):

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import os
 import pickle
 import subprocess
@@ -46,9 +47,17 @@ from rwip.training.job import AHEAD_DONE, fit_job, job_identity, model_identity
 
 log = logging.getLogger(__name__)
 
-#: Relative cost of one trajectory-epoch by architecture, for the longest-first order
-#: (1 / samples per second of the thesis networks, ``reports/benchmarks.md``, training).
-ARCH_COST = {"fnn": 1.0, "rnn": 4.0, "lstm": 8.0}
+#: Seconds on one core per trajectory and epoch of a first fit, by architecture: the
+#: training pass plus the closed-loop check of the validation tenth (``train.select``),
+#: which for an FNN is most of it. Measured at thesis scale on a 2-core machine
+#: (2026-12-15/18, docs/training.md): fnn_nominal 450 s for 52 epochs of 4800
+#: trajectories, fnn_robust's first fit 1434 s for 45 epochs of 9000 (1.8 and 3.5 ms),
+#: rnn_nominal 1080 s for 61 epochs of 4800 (3.7 ms), lstm_robust 65-100 s an epoch of
+#: 9000 (7-11 ms). Only the order of the jobs depends on these, not any result.
+ARCH_SECONDS = {"fnn": 2.5e-3, "rnn": 3.7e-3, "lstm": 9.0e-3}
+#: Solver seconds per aggregation label (one expert OCP from a visited state):
+#: 1101 s for 4000 labels of fnn_robust's round at thesis scale (2026-12-18).
+LABEL_SECONDS = 0.28
 #: The log of a job trained ahead, in its work folder.
 AHEAD_LOG = "ahead.log"
 
@@ -88,10 +97,37 @@ def out_of_date(cfg: RwipConfig, paths: Paths, names: Sequence[str]) -> list[str
     return stale
 
 
+def expected_epochs(cfg: RwipConfig, name: str) -> int:
+    """The epochs a job's first fit is expected to run: its cap (``epochs_of``), or twice
+    ``train.select.patience`` where that is less (a fit stops ``patience`` epochs after its
+    best one; the thesis-scale FNN fits stopped at 45-52 epochs with patience 25)."""
+    epochs = cfg.train.jobs[name].epochs_of(cfg.train.epochs)
+    patience = cfg.train.select.patience
+    return min(epochs, 2 * patience) if patience > 0 else epochs
+
+
 def expected_cost(cfg: RwipConfig, name: str) -> float:
-    """A job's relative training cost: trajectories × epochs × the architecture's cost."""
+    """A job's expected wall time on one core, s: what orders the jobs trained at once.
+
+    The first fit (trajectories × :func:`expected_epochs` × :data:`ARCH_SECONDS`) plus,
+    for an aggregating job, each round's expert labels (rollouts × labelled steps ×
+    :data:`LABEL_SECONDS`) and its fine-tuning epochs on the data and the round's rollouts.
+    """
     job = cfg.train.jobs[name]
-    return (job.nominal + job.perturbed) * job.epochs_of(cfg.train.epochs) * ARCH_COST.get(job.arch, 1.0)
+    per_traj_epoch = ARCH_SECONDS[job.arch]
+    n = job.nominal + job.perturbed
+    cost = n * expected_epochs(cfg, name) * per_traj_epoch
+    if job.aggregate:
+        agg = cfg.train.aggregate
+        labels = agg.rollouts * math.ceil(cfg.ocp.n_steps / agg.label_every)  # as label_steps
+        for k in range(1, agg.rounds + 1):
+            cost += labels * LABEL_SECONDS + agg.epochs * (n + k * agg.rollouts) * per_traj_epoch
+    return cost
+
+
+def longest_first(cfg: RwipConfig, names: Sequence[str]) -> list[str]:
+    """``names`` by :func:`expected_cost`, the most expensive first."""
+    return sorted(names, key=lambda j: expected_cost(cfg, j), reverse=True)
 
 
 def longest_first_makespan(durations: Sequence[float], workers: int) -> float:
@@ -115,7 +151,7 @@ def ahead_plan(cfg: RwipConfig, name: str, paths: Paths) -> list[str]:
     siblings = out_of_date(cfg, paths, [j for j in cfg.train.jobs if j != name])
     if not siblings:
         return []
-    return sorted([*out_of_date(cfg, paths, [name]), *siblings], key=lambda j: expected_cost(cfg, j), reverse=True)
+    return longest_first(cfg, [*out_of_date(cfg, paths, [name]), *siblings])
 
 
 def train_ahead(cfg: RwipConfig, names: Sequence[str], paths: Paths, workers: int,
