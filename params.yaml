@@ -103,6 +103,8 @@ model:
     - 128
     - 128
     activation: relu
+    window: 1
+    with_currents: false
   rnn:
     hidden: 128
     layers: 2

@@ -104,6 +104,9 @@ def main() -> None:
     ap.add_argument("--keep", type=Path, help="run in this folder and keep it (to read the report)")
     ap.add_argument("--from-run", type=Path,
                     help="tabulate a project folder where `dvc repro` (or part of it) already ran")
+    ap.add_argument("--wall-s", type=float,
+                    help="with --from-run: the whole `dvc repro`'s wall time, s, as the shell's `time` gave it (the "
+                         "stages' own times overlap where trainings ran ahead, so their sum is not the wall time)")
     ap.add_argument("--note", default="",
                     help="how that run was made (e.g. which stages ran by hand, concurrently), printed under the table")
     args = ap.parse_args()
@@ -111,6 +114,7 @@ def main() -> None:
     if args.from_run:
         root = args.from_run.resolve()
         times, stage_metrics = stage_times(root)
+        total = args.wall_s
         title = f"stages that ran in a scale={args.scale} project"
     else:
         env = dict(os.environ)
@@ -151,9 +155,16 @@ def main() -> None:
             aggregation.append(f"| {stage} {name.replace('_', ' ')} | {r['rollouts']} | {r['labels']} | "
                                f"{r['label_failures']} | {r['label_solve_s']:.0f} | {r['label_wall_s']:.0f} | "
                                f"{r['finetune_s']:.0f} | {r['settled']:.1%} |")
-    whole = total if total is not None else sum(times.values())
-    label = "whole `dvc repro` (incl. DVC and start-up)" if total is not None else "sum of these stages"
-    rows.append(f"| **{label}** | **{whole:.0f}** |" + (f" **{projected:.0f}** |" if project else ""))
+    if total is None or args.from_run:
+        rows.append(f"| **sum of these stages** | **{sum(times.values()):.0f}** |"
+                    + (f" **{projected:.0f}** |" if project else ""))
+    if total is not None:
+        rows.append(f"| **whole `dvc repro` (incl. DVC and start-up)** | **{total:.0f}** |")
+    ahead = [f"{stage} ({', '.join(m['trained_ahead'])})"
+             for stage, m in stage_metrics.items() if m.get("trained_ahead")]
+    if ahead:
+        rows += ["", "A train stage's time includes the jobs it trained ahead, each in its own process beside its "
+                 f"own job: {'; '.join(ahead)}. Those jobs' own stages then only resumed and exported."]
     concurrent = ""
     if project and len(train_projected) > 1:
         workers = thesis["train"]["parallel_jobs"]
@@ -167,8 +178,7 @@ def main() -> None:
         + (f" --scale {args.scale} --from-run DIR" if args.from_run else "") + "`)", "",
         machine_line(), "", *rows, "",
         "Projection: each stage's work-dependent part (solving, training, rollouts) scaled by the counts that "
-        "drive it; start-up, compilation, export and tracking kept as measured." if project else
-        "Measured on this machine while other jobs shared its two cores (expect less on a quiet one).",
+        "drive it; start-up, compilation, export and tracking kept as measured." if project else "",
         *([args.note, ""] if args.note else [""]),
         *([concurrent, ""] if concurrent else []),
         *(["Closed-loop aggregation (in the train stages above; `train.aggregate`): the expert's label solves "

@@ -2,6 +2,8 @@
 fnn:
   hidden: [128, 128, 128]
   activation: relu
+  window: 1              # steps of history in the input, flattened (1: the state alone, the thesis's FNN)
+  with_currents: false   # also feed the past currents (with window > 1: lets the net tell plants apart)
 rnn:
   hidden: 128
   layers: 2

@@ -63,14 +63,17 @@ def _lqr_data(cfg, net, n=40, seed=5):
             WindowSet.build(x[va], u[va], net.window, net.with_currents))
 
 
-@pytest.mark.parametrize("arch, epochs, mode, chunk", [("fnn", 25, None, 0), ("lstm", 8, "window", 0),
-                                                        ("lstm", 8, "stateful", 25)])
+@pytest.mark.parametrize("arch, epochs, mode, chunk", [("fnn", 25, None, 0), ("fnn", 25, "fnn_window", 0),
+                                                        ("lstm", 8, "window", 0), ("lstm", 8, "stateful", 25)])
 def test_networks_learn_an_lqr_law(cfg, arch, epochs, mode, chunk):
+    fnn_window = mode == "fnn_window"  # the FNN on 3 steps and their currents, flattened
+    mode = "window" if fnn_window else mode
     over = ["model.lstm.hidden=32", "model.lstm.head=[32,32]", "model.lstm.window=3", "model.lstm.dropout=0.0",
-            "model.fnn.hidden=[64,64,64]", *([f"model.lstm.mode={mode}"] if mode else [])]
+            "model.fnn.hidden=[64,64,64]", *([f"model.lstm.mode={mode}"] if mode and arch == "lstm" else []),
+            *(["model.fnn.window=3", "model.fnn.with_currents=true"] if fnn_window else [])]
     c = compose(SHRINK + over)
     net = build_network(c, arch)
-    assert net.mode == (mode or "window")
+    assert net.mode == (mode or "window") and net.window == (3 if mode == "window" else 1)
     train, val = _lqr_data(c, net)
     net.set_scaling(*train.feature_stats())
     result = fit(net, train, val, fit_settings(lr=3e-3, epochs=epochs, batch_size=64, chunk=chunk))

@@ -14,6 +14,8 @@ from rwip.config.base import Section, bounded, interval
 class FnnArch(Section):
     hidden: list[int] = Field(min_length=1)
     activation: Literal["relu", "tanh", "elu"]
+    window: int = Field(ge=1, le=100, description="steps per input window, flattened (1: the state alone)")
+    with_currents: bool = Field(description="also feed the currents applied before each window step")
 
 
 class RecurrentArch(Section):

@@ -20,7 +20,7 @@ and it is exported as its single-step cell (:meth:`StatefulRecurrentNet.step_cel
 In window mode ``window[:, -1]`` is the newest step. A step's features are the state
 ``[θ1, θ2, θ̇1, θ̇2, φ̇1, φ̇2]`` (rad, rad/s) and, when ``with_currents`` is set, the
 currents ``[i1, i2]`` (A) applied on the interval *before* that state (zero before the
-first step). The FNN sees one step (W = 1).
+first step). The thesis's FNN sees one step (W = 1, ``model.fnn.window``).
 
 The scaling lives inside the module as buffers, so a saved or exported network takes
 raw units: ``in_mean``/``in_std`` (F,) standardise the features, and the output is
@@ -126,24 +126,31 @@ def _build_recurrent(net: nn.Module, cell: str, hidden: int, layers: int, head: 
 
 
 class FNN(PolicyNet):
-    """Feedforward network on the current state (thesis nominal NN: 3 × 128 ReLU).
+    """Feedforward network on the current state (thesis nominal NN: 3 × 128 ReLU), or on
+    a window of the W newest steps, flattened (``window`` > 1, optionally with the past
+    currents): a memoryless network that can still tell plants apart by how they responded.
 
     Parameters
     ----------
     hidden : list of int
         Widths of the hidden layers.
     activation : {"relu", "tanh", "elu"}
+    window : int
+        W, steps per input window (1: the state alone, the thesis's FNN).
+    with_currents : bool
+        Also feed the currents applied before each step of the window.
     i_max : float
         Output bound, A (keyword only, no default: ``plant.i_max``).
     """
 
     kind = "fnn"
 
-    def __init__(self, hidden: list[int], activation: str = "relu", *, i_max: float) -> None:
-        super().__init__(n_features=len(STATE_NAMES), window=1, i_max=i_max)
+    def __init__(self, hidden: list[int], activation: str = "relu", window: int = 1, with_currents: bool = False,
+                 *, i_max: float) -> None:
+        super().__init__(n_features=len(feature_names(with_currents)), window=window, i_max=i_max)
         self.hidden = [int(h) for h in hidden]
         self.activation = activation
-        self.with_currents = False
+        self.with_currents = bool(with_currents)
         self.mlp, width = _mlp(self.n_features * self.window, self.hidden, activation, 0.0)
         self.out = nn.Linear(width, 2)
 
@@ -151,8 +158,13 @@ class FNN(PolicyNet):
         return self.out(self.mlp(z.reshape(z.shape[0], -1)))
 
     def spec(self) -> dict[str, Any]:
-        return {"kind": self.kind, "hidden": self.hidden, "activation": self.activation,
+        spec = {"kind": self.kind, "hidden": self.hidden, "activation": self.activation,
                 "i_max": float(self.out_scale)}
+        # Only where they differ from the one-state FNN: the spec is part of a training's
+        # resume identity, and the FNNs trained before windows existed must keep theirs.
+        if self.window != 1 or self.with_currents:
+            spec.update(window=self.window, with_currents=self.with_currents)
+        return spec
 
 
 class RecurrentNet(PolicyNet):
@@ -440,7 +452,8 @@ def network_from_spec(spec: Mapping[str, Any]) -> PolicyNet:
     """
     kind = spec.get("kind")
     if kind == "fnn":
-        return FNN(list(spec["hidden"]), spec.get("activation", "relu"), i_max=float(spec["i_max"]))
+        return FNN(list(spec["hidden"]), spec.get("activation", "relu"), int(spec.get("window", 1)),
+                   bool(spec.get("with_currents", False)), i_max=float(spec["i_max"]))
     if kind in ("rnn", "lstm"):
         mode = spec.get("mode", "window")  # specs written before stateful mode existed are window models
         if mode == "stateful":
@@ -471,7 +484,8 @@ def network_from_config(model_cfg: Any, arch: str, i_max: float, seed: int | Non
     if seed is not None:
         torch.manual_seed(seed)
     if arch == "fnn":
-        return FNN(list(model_cfg.fnn.hidden), model_cfg.fnn.activation, i_max=i_max)
+        a = model_cfg.fnn
+        return FNN(list(a.hidden), a.activation, a.window, a.with_currents, i_max=i_max)
     if arch in ("rnn", "lstm"):
         a = getattr(model_cfg, arch)
         if getattr(a, "mode", "window") == "stateful":
