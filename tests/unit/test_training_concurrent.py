@@ -151,3 +151,33 @@ def test_the_longest_first_schedule_puts_each_job_on_the_least_loaded_process():
     assert longest_first_makespan([2.0, 3.0, 2.0], 2) == 4.0  # 3 | 2 + 2
     assert longest_first_makespan([1.0, 5.0, 1.0], 2) == 5.0  # the longest bounds it
     assert longest_first_makespan([1.0, 2.0, 3.0], 1) == 6.0  # one process: the sum
+
+
+def test_a_second_writer_of_a_job_s_work_folder_stops_naming_the_first_and_touches_nothing(cfg, data, alone,
+                                                                                           tmp_path):
+    import json
+    import socket
+    import subprocess
+
+    from rwip.errors import DataError
+
+    paths = project(data, tmp_path)
+    work = tmp_path / ".rwip/work/train@fnn_nominal"
+    work.mkdir(parents=True)
+    lock = work / ".writer.lock"
+    holder = subprocess.Popen(["sleep", "60"])  # a live process on this host holds the folder
+    try:
+        lock.write_text(json.dumps({"host": socket.gethostname(), "pid": holder.pid, "since": "earlier",
+                                    "fingerprint": "other"}))
+        with pytest.raises(DataError, match=rf"train@fnn_nominal: another writer is at work \(process {holder.pid}"):
+            train_job(cfg, "fnn_nominal", paths)
+        assert sorted(p.name for p in work.iterdir()) == [".writer.lock"]  # no checkpoint written
+        assert not paths.model("fnn_nominal").exists()
+    finally:
+        holder.kill()
+        holder.wait()
+    # Its holder gone, the lock is taken over, and the job trains as it would alone.
+    train_job(cfg, "fnn_nominal", paths)
+    assert not lock.exists()
+    a, b = weights(alone, "fnn_nominal"), weights(paths, "fnn_nominal")
+    assert all(torch.equal(a[k], b[k]) for k in a)

@@ -17,11 +17,10 @@ If the manifest differs (a changed configuration), the folder never mixes the tw
 run that finds finished shards of another configuration stops and keeps them, naming
 what differs, unless it is told to discard them (``shards.overwrite=true``).
 
-One writer at a time: a writer holds ``<folder>/.writer.lock`` (its host, process id,
-start time and configuration) from before it touches the manifest until it stops, so
-a second ``generate`` of the same set — another configuration, a Hydra multirun, a
-command typed twice — stops at once naming the first instead of mixing shards. A lock
-left by a process that no longer runs on this host is taken over with a warning.
+One writer at a time: a writer holds ``<folder>/.writer.lock``
+(:mod:`rwip.locking`) from before it touches the manifest until it stops, so a second
+``generate`` of the same set — another configuration, a Hydra multirun, a command
+typed twice — stops at once naming the first instead of mixing shards.
 
 A finished shard is checked before it is trusted (:meth:`ShardStore.repair`): both
 files readable Parquet, the metadata holding exactly the shard's ids, the steps the
@@ -35,10 +34,7 @@ import contextlib
 import hashlib
 import json
 import logging
-import os
 import shutil
-import socket
-import time
 from pathlib import Path
 from typing import Any, Iterator, Mapping
 
@@ -48,11 +44,11 @@ import pyarrow.parquet as pq
 
 from rwip.data.trajectories import read_parquet, write_parquet
 from rwip.errors import DataError
+from rwip.locking import writer_lock
 
 log = logging.getLogger(__name__)
 
 MANIFEST = "manifest.json"
-LOCK = ".writer.lock"
 
 
 def _differences(stored: Mapping[str, Any], wanted: Mapping[str, Any]) -> list[str]:
@@ -63,16 +59,6 @@ def _differences(stored: Mapping[str, Any], wanted: Mapping[str, Any]) -> list[s
     keys = sorted(k for k in set(stored) | set(wanted)
                   if k != "fingerprint" and text(stored.get(k)) != text(wanted.get(k)))
     return keys or ["the manifest"]
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # someone else's process: it exists
-        return True
-    return True
 
 
 def shard_ranges(n: int, shard_size: int) -> list[range]:
@@ -105,46 +91,10 @@ class ShardStore:
     # -------------------------------------------------------------------- lock
     @contextlib.contextmanager
     def writer(self, manifest: Mapping[str, Any]) -> Iterator[None]:
-        """Hold the folder's writer lock while the block runs.
-
-        Raises
-        ------
-        DataError
-            Another live process holds it; the message names it and the lock file.
-        """
-        self.folder.mkdir(parents=True, exist_ok=True)
-        path = self.folder / LOCK
-        me = {"host": socket.gethostname(), "pid": os.getpid(), "since": time.strftime("%Y-%m-%d %H:%M:%S"),
-              "fingerprint": self.fingerprint(manifest)}
-        while True:
-            try:
-                fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
-            except FileExistsError:
-                try:
-                    owner = json.loads(path.read_text())
-                except (OSError, ValueError):
-                    owner = {}
-                if owner.get("host") == me["host"] and isinstance(owner.get("pid"), int) and not _alive(owner["pid"]):
-                    log.warning("%s: taking over the lock of process %s, which no longer runs", self.folder,
-                                owner["pid"])
-                    path.unlink(missing_ok=True)
-                    continue
-                raise DataError(
-                    f"{self.folder}: another writer is at work (process {owner.get('pid', '?')} on "
-                    f"{owner.get('host', '?')} since {owner.get('since', '?')}, configuration "
-                    f"{owner.get('fingerprint', '?')}); wait for it or stop it, and delete {path} only if it is "
-                    "gone") from None
-            with os.fdopen(fd, "w") as f:
-                f.write(json.dumps(me) + "\n")
-            break
-        try:
+        """Hold the folder's writer lock (:func:`rwip.locking.writer_lock`) while the block
+        runs; :class:`DataError` naming the other writer if a live one holds it."""
+        with writer_lock(self.folder, self.fingerprint(manifest)):
             yield
-        finally:
-            try:
-                if json.loads(path.read_text()).get("pid") == me["pid"]:
-                    path.unlink()
-            except (OSError, ValueError):
-                pass
 
     def check_manifest(self, manifest: Mapping[str, Any], what: str) -> None:
         """Raise :class:`DataError` unless the folder was written for ``manifest``.

@@ -33,6 +33,7 @@ from rwip.config.schema import RwipConfig
 from rwip.config.training import TrainJob
 from rwip.data.windows import SequenceSet, WindowSet, split_by_trajectory
 from rwip.errors import ConfigError
+from rwip.locking import writer_lock
 from rwip.evaluation.rollout import RolloutSettings
 from rwip.parallel import dask_client
 from rwip.paths import Paths
@@ -391,20 +392,24 @@ def fit_job(cfg: RwipConfig, name: str, paths: Paths, tracker: Tracker | None = 
     device = resolve_device(cfg.train.device)
     net = build_network(cfg, job.arch)
     samples = prepare_data(cfg, job, paths, net, device)
-    folders = JobFolders.prepare(paths, name, outputs=not ahead)
-    # The work folder is about to change: a finished training ahead no longer describes it.
-    (folders.work / AHEAD_DONE).unlink(missing_ok=True)
     settings = FitSettings.from_config(cfg, job)
     check, rollout_settings = closed_loop_check(cfg, samples.check_set)
     identity = resume_identity(cfg, job, net, samples.data, device, settings, rollout_settings)
     log.info("train@%s: %s on %d + %d trajectories (%d + %d samples), %s", name, job.arch, len(samples.train_rows),
              len(samples.val_rows), len(samples.train), len(samples.val), device)
 
-    on_epoch = epoch_logger(tracker)
-    first = fit(net, samples.train, samples.val, settings, checkpoint=folders.work / CHECKPOINT,
-                config_hash=params_hash(identity), on_epoch=on_epoch, check=check)
-    result, rounds = run_rounds(cfg, name, job, net, first, samples, settings, check, identity, paths, folders,
-                                device, tracker, on_epoch)
+    # One writer per work folder: a second process training the same job into it (a run
+    # with --config-name params beside `dvc repro`, a command typed twice) would
+    # overwrite this one's checkpoint epoch by epoch. It stops instead, naming this one.
+    with writer_lock(paths.work("train", name), params_hash(identity)):
+        folders = JobFolders.prepare(paths, name, outputs=not ahead)
+        # The work folder is about to change: a finished training ahead no longer describes it.
+        (folders.work / AHEAD_DONE).unlink(missing_ok=True)
+        on_epoch = epoch_logger(tracker)
+        first = fit(net, samples.train, samples.val, settings, checkpoint=folders.work / CHECKPOINT,
+                    config_hash=params_hash(identity), on_epoch=on_epoch, check=check)
+        result, rounds = run_rounds(cfg, name, job, net, first, samples, settings, check, identity, paths, folders,
+                                    device, tracker, on_epoch)
     return FittedJob(job, net, device, samples, folders, settings, identity, first, result, rounds)
 
 
