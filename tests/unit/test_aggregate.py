@@ -278,6 +278,13 @@ def test_training_job_aggregates_fine_tunes_and_records_its_rounds(cfg, tmp_path
     again = execute("train", run, compose_dict(over + ["key=lstm_robust"]), paths)
     assert again["aggregation"]["round_1"]["shards_resumed"] == 3  # nothing solved twice
     assert again["best_val_loss"] == metrics["best_val_loss"]
+    # A resume solves and trains nothing, yet the round's record keeps what the round cost
+    # (a job trained ahead of its stage is always resumed so).
+    assert r1["label_solve_s"] > 0 and r1["finetune_s"] > 0
+    for key in ("label_solve_s", "label_wall_s", "rollout_s", "finetune_s"):
+        assert again["aggregation"]["round_1"][key] == r1[key], key
+    resumed = json.loads((tmp_path / "data/aggregate/lstm_robust/rounds.json").read_text())["rounds"][0]
+    assert resumed["label_solve_s"] == r1["label_solve_s"] and resumed["finetune_s"] == r1["finetune_s"]
     # More rounds later, as `dvc repro` runs it: DVC has deleted the stage's outputs
     # first. The first fit and round 1 resume from the work folder, only round 2 is new.
     import shutil

@@ -457,6 +457,34 @@ def read_rounds(folder: Path, rounds: int, every: int) -> AggregatedSet:
                            for f in dataclasses.fields(AggregatedSet)))
 
 
+def recorded_rounds(folder: Path) -> dict[int, dict[str, Any]]:
+    """The rounds ``rounds.json`` in ``folder`` records, by round number (none: empty)."""
+    try:
+        return {int(r["round"]): r for r in json.loads((folder / SUMMARY).read_text())["rounds"]}
+    except (OSError, ValueError, KeyError, TypeError):
+        return {}
+
+
+def keep_recorded_costs(info: dict[str, Any], recorded: dict[str, Any] | None) -> dict[str, Any]:
+    """``info`` with the costs of the run that did the work, where this run only resumed it.
+
+    A round resumed in full (every shard finished, the fine-tuning's last epoch in its
+    checkpoint) solves and trains nothing, so its own times are zero. A job trained ahead
+    of its stage is always resumed that way, so without this the recorded solver time of
+    every round in a ``dvc repro`` would be zero. Labels (all shards resumed) and
+    fine-tuning (no epoch trained) are judged apart.
+    """
+    if not recorded or recorded.get("labels") != info.get("labels"):
+        return info
+    out = dict(info)
+    if info.get("label_solve_s", 0) == 0 and info.get("shards_resumed", 0) > 0:
+        for key in ("label_solve_s", "rollout_s", "label_wall_s"):
+            out[key] = recorded.get(key, info.get(key))
+    if info.get("finetune_s", 0) == 0:
+        out["finetune_s"] = recorded.get("finetune_s", info.get("finetune_s"))
+    return out
+
+
 def write_summary(folder: Path, rounds: list[dict[str, Any]]) -> None:
     """``data/aggregate/<job>/rounds.json``: one entry per round (empty: no aggregation)."""
     folder.mkdir(parents=True, exist_ok=True)
@@ -517,6 +545,7 @@ def aggregate_and_finetune(cfg: Any, name: str, net: Any, first: Any, train_w: A
     history = list(first.history)
     result = first
     rounds: list[dict[str, Any]] = []
+    recorded = recorded_rounds(folder)
     stateful = isinstance(train_w, SequenceSet)
     for k in range(1, agg.rounds + 1):
         spec = round_spec(cfg, name, k, net)
@@ -552,7 +581,7 @@ def aggregate_and_finetune(cfg: Any, name: str, net: Any, first: Any, train_w: A
         history.extend({**h, "epoch": h["epoch"] + offset, "round": k} for h in result.history)
         info.update(kept_epoch=result.best_epoch, val_success=result.best_val_success,
                     n_traj_aggregated=int(len(data.params)), finetune_s=round(result.train_time_s, 2))
-        rounds.append(info)
+        rounds.append(keep_recorded_costs(info, recorded.get(k)))
         write_summary(folder, rounds)
         log.info("train@%s: aggregation round %d: %d rollouts (%.0f %% settled), %d labels (%d failed), "
                  "kept epoch %d of %d, val. success %s", name, k, info["rollouts"], 100 * info["settled"],
