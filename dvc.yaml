@@ -28,6 +28,7 @@ stages:
       - src/rwip/config/training.py
       - src/rwip/criteria.py
       - src/rwip/data/shards.py
+      - src/rwip/locking.py
       - src/rwip/data/trajectories.py
       - src/rwip/errors.py
       - src/rwip/evaluation/__init__.py
@@ -111,6 +112,7 @@ stages:
         - src/rwip/casadi_build.py
         - src/rwip/criteria.py
         - src/rwip/data/shards.py
+        - src/rwip/locking.py
         - src/rwip/data/trajectories.py
         - src/rwip/policies/__init__.py
         - src/rwip/policies/base.py
@@ -146,6 +148,7 @@ stages:
         - src/rwip/criteria.py
         - src/rwip/data/filtering.py
         - src/rwip/data/shards.py
+        - src/rwip/locking.py
         - src/rwip/data/split.py
         - src/rwip/data/trajectories.py
         - src/rwip/policies/__init__.py
@@ -183,6 +186,7 @@ stages:
         - src/rwip/casadi_build.py
         - src/rwip/criteria.py
         - src/rwip/data/shards.py
+        - src/rwip/locking.py
         - src/rwip/data/split.py
         - src/rwip/data/trajectories.py
         - src/rwip/data/windows.py
@@ -296,6 +300,7 @@ stages:
       - src/rwip/casadi_build.py
       - src/rwip/criteria.py
       - src/rwip/data/shards.py
+      - src/rwip/locking.py
       - src/rwip/data/trajectories.py
       - src/rwip/evaluation/__init__.py
       - src/rwip/evaluation/ceiling.py
@@ -361,6 +366,7 @@ stages:
       - src/rwip/casadi_build.py
       - src/rwip/criteria.py
       - src/rwip/data/shards.py
+      - src/rwip/locking.py
       - src/rwip/data/trajectories.py
       - src/rwip/ocp/__init__.py
       - src/rwip/ocp/base.py

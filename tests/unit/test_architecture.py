@@ -23,7 +23,7 @@ PACKAGE = SRC / "rwip"
 
 #: Bottom to top. A module may import its own floor or any floor below, never above.
 FLOORS: list[tuple[str, set[str]]] = [
-    ("foundation", {"errors", "paths", "interrupts", "casadi_build", "staging", "benchmarking", "workspace",
+    ("foundation", {"errors", "paths", "interrupts", "casadi_build", "staging", "locking", "benchmarking", "workspace",
                     "thesis"}),
     ("physics and criteria", {"plant", "criteria"}),
     ("configuration", {"config"}),
