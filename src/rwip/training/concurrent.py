@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import os
 import pickle
 import subprocess
@@ -43,6 +42,7 @@ from typing import Any, Sequence
 
 from rwip.config.schema import RwipConfig
 from rwip.paths import Paths
+from rwip.training.aggregate import label_steps
 from rwip.training.job import AHEAD_DONE, fit_job, job_identity, model_identity
 
 log = logging.getLogger(__name__)
@@ -119,7 +119,7 @@ def expected_cost(cfg: RwipConfig, name: str) -> float:
     cost = n * expected_epochs(cfg, name) * per_traj_epoch
     if job.aggregate:
         agg = cfg.train.aggregate
-        labels = agg.rollouts * math.ceil(cfg.ocp.n_steps / agg.label_every)  # as label_steps
+        labels = agg.rollouts * len(label_steps(cfg.ocp.n_steps, agg.label_every))
         for k in range(1, agg.rounds + 1):
             cost += labels * LABEL_SECONDS + agg.epochs * (n + k * agg.rollouts) * per_traj_epoch
     return cost
