@@ -25,6 +25,8 @@ aggregate:               # closed-loop data aggregation (DAgger) of the jobs wit
                          # one round costs ~14 min for fnn_robust at thesis scale on 2 shared cores, ~25 for an
                          # LSTM job (docs/training.md)
   rollouts: 200          # closed-loop rollouts per round, random states, plants from `plants`
+  candidates: null       # rollouts simulated to label the `rollouts` least settled of them (the network's
+                         # failures first); null: label every rollout drawn
   label_every: 20        # control steps between expert labels along a rollout (0.2 s; ~0.1 s a label)
   epochs: 10             # fine-tuning epochs per round, kept by train.select like the first fit
   shard_size: 25         # rollouts per Parquet shard / Dask task

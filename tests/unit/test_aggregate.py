@@ -20,7 +20,7 @@ from rwip.paths import Paths
 from rwip.plant import PlantParams
 from rwip.training import FitSettings, build_network, evaluate_loss, fit
 from rwip.training.aggregate import (
-    DRAW_COLUMNS, draw_rollouts, label_steps, read_rounds, roll_out, round_spec, round_store, run_round,
+    DRAW_COLUMNS, draw_rollouts, hardest, label_steps, read_rounds, roll_out, round_spec, round_store, run_round,
 )
 from rwip.training.synthetic import lqr_rollouts, write_clean_set
 
@@ -185,6 +185,58 @@ def test_another_network_does_not_resume_the_round_of_the_first(cfg, net, round_
         next(other.parameters()).add_(0.01)
     with pytest.raises(DataError, match="net"):
         _round(cfg, other, folder)
+
+
+def _steps_x(steps, n):
+    return steps[["theta1", "theta2", "theta1_dot", "theta2_dot", "phi1_dot", "phi2_dot"]].to_numpy().reshape(n, -1, 6)
+
+
+def test_a_round_with_candidates_labels_the_least_settled_of_them(net, tmp_path):
+    """``train.aggregate.candidates``: 12 rolled out, the 6 least settled labelled. Checked
+    against an independent roll-out of all 12 in one batch."""
+    c = compose(SHORT + ["train.aggregate.candidates=12"])
+    run = _round(c, net, tmp_path)
+    steps, meta = round_store(tmp_path, 1).read()
+    assert run["rollouts"] == 6 and run["candidates"] == 12
+    settings = RolloutSettings.from_config(c)
+    x0, p, _ = draw_rollouts(c.train.aggregate, c.sampling, PlantParams(), c.plant.mass_holder_height,
+                             "lstm_robust", 1, range(12))
+    every = roll_out(net, x0, p, settings, 0.0, 0, np.random.default_rng(0))
+    _, margin = hardest(every, settings.dt, settings.criterion, 6)
+    kept = meta["traj_id"].to_numpy()
+    assert len(set(kept)) == 6 and kept.max() < 12
+    dropped = np.setdiff1d(np.arange(12), kept)
+    assert margin[kept].min() >= margin[dropped].max()  # none left out is less settled than one kept
+    assert margin.max() > margin.min()  # (the untrained network's rollouts differ: the choice is not vacuous)
+    np.testing.assert_allclose(meta["margin"], margin[kept], rtol=1e-6)
+    # The stored rollouts are the candidates' own, at their draw indices.
+    np.testing.assert_allclose(_steps_x(steps, 6), every.x[kept], rtol=1e-7, atol=1e-6)
+    assert run["candidates_settled"] == pytest.approx(np.mean(margin <= 1.0))
+    # Killed after one shard and resumed: the same choice, bitwise the same shards.
+    again = tmp_path / "again"
+    _round(c, net, again, max_shards=1)
+    _round(c, net, again)
+    for i in range(3):
+        for sub in ("steps", "meta"):
+            name = f"{sub}/shard-{i:05d}.parquet"
+            assert (round_store(tmp_path, 1).folder / name).read_bytes() == \
+                (round_store(again, 1).folder / name).read_bytes(), name
+
+
+def test_as_many_candidates_as_rollouts_labels_the_rollouts_a_plain_round_does(net, round_folder, tmp_path):
+    folder, _ = round_folder
+    c = compose(SHORT + ["train.aggregate.candidates=6"])
+    _round(c, net, tmp_path)
+    for i in range(3):
+        name = f"steps/shard-{i:05d}.parquet"
+        assert (round_store(folder, 1).folder / name).read_bytes() == (round_store(tmp_path, 1).folder / name).read_bytes()
+
+
+def test_fewer_candidates_than_rollouts_is_refused_naming_the_key():
+    from rwip.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="train.aggregate.candidates"):
+        compose(SHORT + ["train.aggregate.candidates=5"])
 
 
 def test_read_rounds_weights_the_labelled_steps(cfg, round_folder):

@@ -10,7 +10,9 @@ round k = 1 … ``train.aggregate.rounds``
        :mod:`rwip.evaluation.rollout` does, from ``rollouts`` random initial states of the
        sampling box, each on a plant drawn from ``train.aggregate.plants`` (mass,
        springs, friction, spring rest offsets; optionally noise on the measured rates and
-       a one-period actuation delay, as the twin has them).
+       a one-period actuation delay, as the twin has them). With ``candidates`` = C it
+       rolls out C and keeps the ``rollouts`` least settled (:func:`hardest`): the
+       labels go where the network fails, not where it already does what the expert does.
     2. **Label** every ``label_every``-th visited state with the expert: the data's OCP
        (``ocp``: horizon, terminal weight, bounds) solved from that state on that plant,
        warm-started from the same rollout's previous plan, shifted. The label is the
@@ -305,7 +307,9 @@ class RoundSpec:
 
     def manifest(self) -> dict[str, Any]:
         out = {"job": self.job, "round": self.round_k, "net": self.net,
-               "aggregate": {k: v for k, v in self.agg.items() if k not in ("rounds", "epochs")},
+               # An unset `candidates` leaves the manifests of the rounds written before it existed.
+               "aggregate": {k: v for k, v in self.agg.items()
+                             if k not in ("rounds", "epochs") and not (k == "candidates" and v is None)},
                "box": list(self.box), "problem": list(self.problem.key()), "solver": self.solver,
                "rollout": self.rollout}
         if self.expert_box is not None:
@@ -326,10 +330,56 @@ def round_store(folder: Path, round_k: int) -> ShardStore:
     return ShardStore(Path(folder) / f"round-{round_k:02d}")
 
 
+def hardest(rollouts: Rollouts, dt: float, criterion: Any, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The ``n`` least settled of a set of rollouts: the ones aggregation should label.
+
+    A rollout's score is its settling margin over the final window
+    (:func:`rwip.criteria.settling_margin`: above 1 exactly when it failed to settle;
+    inf where it blew up), so the network's failures come first and then its
+    nearest misses.
+
+    Parameters
+    ----------
+    rollouts : Rollouts
+        R rollouts (``x``: (R, N + 1, 6)).
+    dt : float
+        Control period, s.
+    criterion : object
+        ``evaluate.success``.
+    n : int
+        How many to keep (at most R).
+
+    Returns
+    -------
+    kept : ndarray of int, (n,)
+        Their indices, ascending; ties in the margin go to the lower index.
+    margin : ndarray, (R,)
+        Every rollout's margin.
+    """
+    from rwip.criteria import blown_up, settling_margin
+
+    margin = np.where(blown_up(rollouts.x, getattr(criterion, "blowup", None)), np.inf,
+                      settling_margin(rollouts.x, dt, criterion))
+    return np.sort(np.argsort(-margin, kind="stable")[:n]), margin
+
+
+def _noise_rng(agg: Any, round_k: int, chunk: int) -> np.random.Generator:
+    # The sensor noise of a chunk of rollouts has its own stream: shards do not depend on
+    # which ones were already finished.
+    return np.random.default_rng([agg.seed, round_k, chunk, 1])
+
+
 def run_round(spec: RoundSpec, agg: Any, sampling: Any, nominal: PlantParams, holder_height: float,
               net: torch.nn.Module, settings: RolloutSettings, folder: Path, client: Any | None,
               overwrite: bool, max_shards: int | None = None) -> dict[str, Any]:
     """Roll out, label and store one round (resuming its finished shards).
+
+    With ``train.aggregate.candidates`` = C the round rolls out C candidates (draws
+    0 … C − 1, in chunks of ``shard_size`` as the shards would be) and labels the
+    ``rollouts`` least settled of them (:func:`hardest`); their draw indices are their
+    ``traj_id``. Without it, it labels rollouts 0 … ``rollouts`` − 1. A resumed round
+    rolls the candidates out again to find the same ones: the choice depends only on
+    the network and the configuration.
 
     ``overwrite`` (``shards.overwrite``): discard finished shards of another configuration
     instead of stopping. ``max_shards``: stop after that many shards (tests: a killed run).
@@ -339,43 +389,62 @@ def run_round(spec: RoundSpec, agg: Any, sampling: Any, nominal: PlantParams, ho
     dict
         ``round``, ``rollouts``, ``labels``, ``label_failures``, ``label_solve_s`` (solver
         time of the labels solved in this call), ``rollout_s``, ``label_wall_s``,
-        ``shards_resumed``, ``settled`` (fraction of rollouts that met the success
-        criterion: the network's own score on this round's plants).
+        ``shards_resumed``, ``settled`` (fraction of the labelled rollouts that met the
+        success criterion: the network's own score on them); with candidates also
+        ``candidates`` and ``candidates_settled`` (the network's score on all of them,
+        i.e. on the round's plant distribution).
     """
     from rwip.criteria import is_success
 
     store = round_store(folder, spec.round_k)
     ranges = shard_ranges(agg.rollouts, agg.shard_size)
+    extra: dict[str, Any] = {}
     with store.writer(spec.manifest()):
         store.prepare(spec.manifest(), overwrite)
         store.repair(ranges)
         done = store.finished()
         todo = [i for i in range(len(ranges)) if i not in done]
         t0 = time.perf_counter()
+        n_draw = agg.rollouts if agg.candidates is None else agg.candidates
         x0, params, draws = draw_rollouts(agg, sampling, nominal, holder_height, spec.job, spec.round_k,
-                                          range(agg.rollouts))
-        # The noise of rollout i is drawn from its own stream too: shards do not depend on
-        # which ones were already finished.
+                                          range(n_draw))
+        noise, delay = agg.plants.sensor_noise, agg.plants.delay_steps
         parts = []
-        for i in range(len(ranges)):
-            if i not in todo:
-                continue
-            rows = np.asarray(ranges[i])
-            rng = np.random.default_rng([agg.seed, spec.round_k, i, 1])
-            parts.append((i, rows, roll_out(net, x0[rows], params[rows], settings, agg.plants.sensor_noise,
-                                            agg.plants.delay_steps, rng)))
+        margin = None
+        if agg.candidates is None:
+            ids = np.arange(agg.rollouts)
+            for i in todo:
+                rows = np.asarray(ranges[i])
+                parts.append((i, rows, roll_out(net, x0[rows], params[rows], settings, noise, delay,
+                                                _noise_rng(agg, spec.round_k, i))))
+        else:
+            chunks = [np.asarray(r) for r in shard_ranges(agg.candidates, agg.shard_size)]
+            sims = [roll_out(net, x0[rows], params[rows], settings, noise, delay, _noise_rng(agg, spec.round_k, j))
+                    for j, rows in enumerate(chunks)]
+            every = Rollouts(*(np.concatenate([getattr(r, f.name) for r in sims])
+                               for f in dataclasses.fields(Rollouts)))
+            ids, margin = hardest(every, settings.dt, settings.criterion, agg.rollouts)
+            extra = {"candidates": int(agg.candidates),
+                     "candidates_settled": float(np.mean(margin <= 1.0))}
+            for i in todo:
+                rows = ids[np.asarray(ranges[i])]
+                parts.append((i, rows, Rollouts(every.x[rows], every.obs[rows], every.applied[rows],
+                                                every.params[rows])))
         rollout_s = time.perf_counter() - t0
         solve_s = 0.0
 
         def handle(out: tuple[int, pd.DataFrame, pd.DataFrame]) -> None:
             nonlocal solve_s
             index, steps, stats = out
-            rows = np.asarray(ranges[index])
-            meta = pd.concat([pd.DataFrame({"round": spec.round_k, "traj_id": rows.astype(np.int64)}),
-                              draws.iloc[rows].reset_index(drop=True),
-                              pd.DataFrame(x0[rows], columns=list(X0_COLUMNS)),
-                              pd.DataFrame(params[rows], columns=list(PARAM_COLUMNS)),
-                              stats.drop(columns=["traj_id", "solve_time_total"])], axis=1)
+            rows = ids[np.asarray(ranges[index])]
+            tables = [pd.DataFrame({"round": spec.round_k, "traj_id": rows.astype(np.int64)}),
+                      draws.iloc[rows].reset_index(drop=True),
+                      pd.DataFrame(x0[rows], columns=list(X0_COLUMNS)),
+                      pd.DataFrame(params[rows], columns=list(PARAM_COLUMNS)),
+                      stats.drop(columns=["traj_id", "solve_time_total"])]
+            if margin is not None:
+                tables.append(pd.DataFrame({"margin": margin[rows]}))
+            meta = pd.concat(tables, axis=1)
             # Shards hold what the configuration determines, not timings: a resumed
             # round writes the same bytes as an uninterrupted one.
             store.write(index, steps, meta)
@@ -395,7 +464,7 @@ def run_round(spec: RoundSpec, agg: Any, sampling: Any, nominal: PlantParams, ho
     return {"round": spec.round_k, "rollouts": int(len(meta)), "labels": int(meta["n_labels"].sum()),
             "label_failures": int(meta["n_failed"].sum()), "label_solve_s": round(solve_s, 2),
             "rollout_s": round(rollout_s, 2), "label_wall_s": round(label_wall, 2),
-            "shards_resumed": len(done), "settled": float(np.mean(settled))}
+            "shards_resumed": len(done), "settled": float(np.mean(settled)), **extra}
 
 
 @dataclass
