@@ -357,6 +357,10 @@ def test_methods_name_the_expert_that_made_the_data_and_the_aggregation():
     assert "the thesis's exact problem, `ocp.terminal: none`" in thesis and "stabilising" not in thesis
     assert "**Closed-loop aggregation** (`train.aggregate`): off." in thesis
     assert "ocp.expert_Q" not in thesis and "ocp.window_box" not in thesis
+    mined = methods_text(compose(["plant.source=config", "train.aggregate.candidates=4000"]))
+    assert f"{agg.rollouts} rollouts of the network from random states (the least settled of 4000 rolled out)" in mined
+    plain = methods_text(compose(["plant.source=config", "train.aggregate.candidates=null"]))
+    assert "least settled" not in plain
     fast = methods_text(compose(["plant.source=config", "ocp.expert_Q=[1e6,1e6,1e4,2e3,0.01,0.01]"]))
     assert "`ocp.expert_Q` = diag(1e+06, 1e+06, 10000, 2000, 0.01, 0.01)" in fast
 

@@ -235,6 +235,41 @@ def test_exact_mcnemar_without_discordant_pairs_is_one_and_checks_shapes():
         mcnemar_exact(same, same[:2])
 
 
+def _paired_frame(rob, nom, achievable, solved=None):
+    n = len(rob)
+    solved = np.ones(n, bool) if solved is None else solved
+    rows = []
+    for policy, success in (("rob", rob), ("nom", nom)):
+        rows.append(pd.DataFrame({"protocol": "random", "group": "perturbed", "state_id": np.arange(n),
+                                  "policy": policy, "success": success, "in_box": True,
+                                  "achievable": pd.array(achievable, dtype="boolean"), "ceiling_solved": solved}))
+    return pd.concat(rows, ignore_index=True)
+
+
+def test_the_smallest_attainable_p_is_what_settling_every_achievable_state_would_give():
+    from rwip.evaluation.robustness import findings, paired_tests
+
+    # 40 states; the nominal NN fails 6, of which 4 are achievable; the robust NN fixes 2.
+    nom = np.ones(40, bool)
+    nom[:6] = False
+    achievable = np.ones(40, bool)
+    achievable[4:6] = False
+    rob = nom.copy()
+    rob[:2] = True
+    (row,) = paired_tests(_paired_frame(rob, nom, achievable), [("rob", "nom")])
+    assert (row["a_only"], row["b_only"]) == (2, 0) and row["p_value"] == pytest.approx(0.5)
+    # At best 4 / 0 discordant: p = 2 / 2**4, above 0.1, whatever the robust NN does.
+    assert row["p_attainable"] == pytest.approx(binomtest(4, 4, 0.5).pvalue) == pytest.approx(0.125)
+    summary = {"random": {"perturbed": {"rob": {"ceiling": {"n": 0}}}}}
+    text = " ".join(findings(summary, [row], {"robust_nn": "rob", "nominal_nn": "nom"}))
+    assert "would reach p = 0.12 on these states" in text
+    # Without the ceiling on every state there is no bound to give.
+    solved = np.ones(40, bool)
+    solved[0] = False
+    (row,) = paired_tests(_paired_frame(rob, nom, achievable, solved), [("rob", "nom")])
+    assert np.isnan(row["p_attainable"])
+
+
 # ------------------------------------------------------------------ the stage
 def test_run_robustness_writes_tables_figures_and_findings_from_the_numbers(nominal, tmp_path):
     cfg = _cfg("robustness.random.n=8", "robustness.map.n=4", "robustness.ceiling.random_n=3",

@@ -28,6 +28,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import math
+
 import numpy as np
 import pandas as pd
 
@@ -195,25 +197,45 @@ def summarize(results: pd.DataFrame) -> dict[str, dict[str, dict[str, Any]]]:
 
 
 def paired_tests(results: pd.DataFrame, pairs: list[tuple[str, str]]) -> list[dict[str, Any]]:
-    """Exact McNemar tests of each pair on every scope where both ran the same states."""
+    """Exact McNemar tests of each pair on every scope where both ran the same states.
+
+    Each row also has ``p_attainable``: the p-value ``a`` would get if it settled every
+    state the ceiling settles and every state ``b`` settles, i.e. the smallest p any
+    policy can reach against ``b`` on these states. Where it is above a goal's level,
+    no policy can meet that goal here (NaN where the ceiling was not solved on every
+    common state).
+    """
     rows = []
     for protocol, scope, mask in _scopes(results):
         part = results[mask]
         for a, b in pairs:
-            pa = part[part["policy"] == a].set_index(list(KEY_COLUMNS))["success"]
-            pb = part[part["policy"] == b].set_index(list(KEY_COLUMNS))["success"]
+            pa = part[part["policy"] == a].set_index(list(KEY_COLUMNS))
+            pb = part[part["policy"] == b].set_index(list(KEY_COLUMNS))
             common = pa.index.intersection(pb.index)
             if len(common) == 0:
                 continue
-            t = mcnemar_exact(pa.loc[common].to_numpy(bool), pb.loc[common].to_numpy(bool))
+            sa, sb = pa.loc[common, "success"].to_numpy(bool), pb.loc[common, "success"].to_numpy(bool)
+            t = mcnemar_exact(sa, sb)
+            attainable = float("nan")
+            if {"achievable", "ceiling_solved"} <= set(pb.columns) and pb.loc[common, "ceiling_solved"].all():
+                best = pb.loc[common, "achievable"].fillna(False).to_numpy(bool) | sb
+                attainable = float(mcnemar_exact(best, sb)["p_value"])
             rows.append({"protocol": protocol, "scope": scope, "a": a, "b": b,
-                         "rate_a": float(pa.loc[common].mean()), "rate_b": float(pb.loc[common].mean()), **t})
+                         "rate_a": float(sa.mean()), "rate_b": float(sb.mean()), **t, "p_attainable": attainable})
     return rows
 
 
 # ---------------------------------------------------------------- findings
 def _p_text(p: float) -> str:
     return "p < 1e-4" if p < 1e-4 else f"p = {p:.2g}"
+
+
+def _attainable_text(t: dict) -> str:
+    p = t.get("p_attainable", math.nan)
+    if p is None or not math.isfinite(p):
+        return ""
+    return (f"; a policy that settled every achievable state and every state the nominal NN settles would reach "
+            f"{_p_text(p)} on these states")
 
 
 def findings(summary: dict, paired: list[dict], names: dict[str, str], alpha: float = 0.05) -> list[str]:
@@ -240,8 +262,9 @@ def findings(summary: dict, paired: list[dict], names: dict[str, str], alpha: fl
             if r["protocol"] == protocol and r["scope"] == scope and {r["a"], r["b"]} == {nom, rob}:
                 if r["a"] == rob:
                     return r
+                # (p_attainable is the other way round: what the nominal NN could reach)
                 return {**r, "a": rob, "b": nom, "a_only": r["b_only"], "b_only": r["a_only"],
-                        "rate_a": r["rate_b"], "rate_b": r["rate_a"], "diff": -r["diff"]}
+                        "rate_a": r["rate_b"], "rate_b": r["rate_a"], "diff": -r["diff"], "p_attainable": math.nan}
         return None
 
     def verdict_words(t: dict) -> str:
@@ -262,7 +285,7 @@ def findings(summary: dict, paired: list[dict], names: dict[str, str], alpha: fl
             f"On random initial states on {plant_words}, the robust NN ({rob}) settles {100 * t['rate_a']:.1f} % "
             f"and the nominal NN ({nom}) {100 * t['rate_b']:.1f} %: the robust NN {verdict_words(t)} the nominal NN "
             f"(exact McNemar on the same {t['n']} states, {t['a_only']} vs {t['b_only']} discordant, "
-            f"{_p_text(t['p_value'])}){ceiling}.")
+            f"{_p_text(t['p_value'])}){ceiling}{_attainable_text(t)}.")
     cells = [(r["scope"], r) for r in paired if r["protocol"] == "map" and r["scope"] not in ("in_box", "out_of_box")
              and {r["a"], r["b"]} == {nom, rob}]
     if cells:

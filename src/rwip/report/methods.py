@@ -213,7 +213,8 @@ def _aggregation(cfg: Any) -> str:
         return "**Closed-loop aggregation** (`train.aggregate`): off."
     pl = agg.plants
     return (f"**Closed-loop aggregation** (`train.aggregate`, {', '.join(f'`{j}`' for j in jobs)}): "
-            f"{agg.rounds} round(s) of {agg.rollouts} rollouts of the network from random states, plants with "
+            f"{agg.rounds} round(s) of {agg.rollouts} rollouts of the network from random states"
+            f"{'' if agg.candidates is None else f' (the least settled of {agg.candidates} rolled out)'}, plants with "
             f"mass +{100 * pl.mass_frac[0]:g}..{100 * pl.mass_frac[1]:g} %, springs ×{pl.spring_scale[0]:g}.."
             f"{pl.spring_scale[1]:g}, friction ×{pl.friction_scale[0]:g}..{pl.friction_scale[1]:g}, rest offsets "
             f"{pl.rest_offset[0]:g}..{pl.rest_offset[1]:g} rad, rate noise {pl.sensor_noise:g} rad/s, "

@@ -590,6 +590,10 @@ def table_4_4_random(inputs: Inputs, paths: Paths, pub: Published) -> Built:
     return out
 
 
+def _p_cell(p: float) -> str:
+    return "" if math.isnan(p) else f"{p:.2g}"
+
+
 def paired_table(inputs: Inputs, paths: Paths) -> Built:
     """Exact McNemar tests of ``robustness.compare`` on the random sets and pooled map scopes."""
     out = Built()
@@ -604,12 +608,15 @@ def paired_table(inputs: Inputs, paths: Paths) -> Built:
         scope = scope_titles.get(r["scope"], f"random, {set_title(r['scope'])}")
         rows.append({"states": scope, "A": r["a"], "B": r["b"], "n": int(r["n"]), "A rate": pct(_num(r["rate_a"])),
                      "B rate": pct(_num(r["rate_b"])), "A only": int(r["a_only"]), "B only": int(r["b_only"]),
-                     "p (exact McNemar)": f"{_num(r['p_value']):.2g}"})
+                     "p (exact McNemar)": f"{_num(r['p_value']):.2g}",
+                     "smallest attainable p": _p_cell(_num(r.get("p_attainable")))})
     frame = pd.DataFrame(rows)
     out.has_numbers = bool(len(frame))
     out.table = Table("Paired comparisons on the same states (exact McNemar test)", frame,
                       "A only / B only: states where exactly one of the two settles (the discordant pairs); "
-                      "p: two-sided exact binomial test on them.")
+                      "p: two-sided exact binomial test on them. Smallest attainable p: what A would reach "
+                      "settling every state the ceiling settles and every state B settles (none: ceiling not "
+                      "solved on these states); above a goal's level, no policy meets that goal on these states.")
     return out
 
 
