@@ -208,7 +208,11 @@ def resume_identity(cfg: RwipConfig, job: TrainJob, net: PolicyNet, data: Imitat
     identity = {
         # The job's epoch cap, like train.epochs, only says when to stop (and leaving it
         # out keeps the hash of the jobs trained before the key existed).
-        "job": job.model_dump(exclude={"max_epochs"}), "arch": net.spec(), "data": data.fingerprint(),
+        # Whether the job aggregates says what comes after the first fit, like the rounds: it is
+        # held at false, the value of the jobs trained before, so that switching a job's
+        # rounds on resumes its first fit instead of training it again.
+        "job": {**job.model_dump(exclude={"max_epochs"}), "aggregate": False}, "arch": net.spec(),
+        "data": data.fingerprint(),
         # Patience, like the epoch count, only says when to stop: a resume may change it.
         # The aggregation rounds come after the first fit and have identities of their own:
         # changing them must not restart it (measured: rounds 2 -> 1 retrained from scratch).
