@@ -145,6 +145,7 @@ train:
   aggregate:
     rounds: 1
     rollouts: 200
+    candidates: null
     label_every: 20
     epochs: 10
     shard_size: 25
@@ -182,13 +183,13 @@ train:
       arch: fnn
       nominal: 2000
       perturbed: 7000
-      aggregate: true
+      aggregate: false
       max_epochs: null
     lstm_robust:
       arch: lstm
       nominal: 2000
       perturbed: 7000
-      aggregate: false
+      aggregate: true
       max_epochs: 20
 evaluate:
   policies:

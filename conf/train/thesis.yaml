@@ -22,8 +22,9 @@ select:                 # which epoch becomes the model (rwip.training.selection
 aggregate:               # closed-loop data aggregation (DAgger) of the jobs with `aggregate: true`
                          # (rwip.training.aggregate; docs/training.md, "Closed-loop data aggregation")
   rounds: 1              # each: roll the network out, label the visited states with the expert, fine-tune;
-                         # one round costs ~14 min for fnn_robust at thesis scale on 2 shared cores, ~25 for an
-                         # LSTM job (docs/training.md)
+                         # one round costs ~14 min for an FNN job at thesis scale on 2 shared cores, ~25 for an
+                         # LSTM job (docs/training.md). lstm_robust aggregates; switch another job on with
+                         # train.jobs.<job>.aggregate=true (its first fit is resumed, not retrained)
   rollouts: 200          # closed-loop rollouts per round, random states, plants from `plants`
   candidates: null       # rollouts simulated to label the `rollouts` least settled of them (the network's
                          # failures first); null: label every rollout drawn
@@ -46,11 +47,13 @@ jobs:                    # first n trajectories of each clean training set; aggr
                          # after the first fit; max_epochs: a cap on train.epochs for this job (null: none)
   fnn_nominal: {arch: fnn, nominal: 4800, perturbed: 0, aggregate: false, max_epochs: null}
   rnn_nominal: {arch: rnn, nominal: 4800, perturbed: 0, aggregate: false, max_epochs: null}
-  # The robust NN (evaluate.roles.robust_nn): an FNN on the changed-parameter data plus the aggregation
-  # round. On the default expert's data it settles 98.2 % of the changed-parameter benchmark states against
-  # the LSTM's 86.0 % on the same data (docs/training.md, "Measured at thesis scale (2026-12-17, night)").
-  fnn_robust: {arch: fnn, nominal: 2000, perturbed: 7000, aggregate: true, max_epochs: null}
-  # The thesis's robust network, an LSTM on the same data, kept for the comparison. No aggregation round
-  # (25 min at thesis scale) and at most 20 epochs (65-100 s each here): its closed-loop validation success
-  # stayed within 81-92 % over 20 epochs on the default expert's data.
-  lstm_robust: {arch: lstm, nominal: 2000, perturbed: 7000, aggregate: false, max_epochs: 20}
+  # The robust NN (evaluate.roles.robust_nn): an FNN on the changed-parameter data. On the default expert's
+  # data it settles 98.2 % of the changed-parameter benchmark states against the LSTM's 86.0 % on the same
+  # data (docs/training.md, "Measured at thesis scale (2026-12-17, night)"). No aggregation round: on three
+  # draws a round left this FNN equal or worse, however its rollouts were chosen ("2026-12-18, evening").
+  fnn_robust: {arch: fnn, nominal: 2000, perturbed: 7000, aggregate: false, max_epochs: null}
+  # The thesis's robust network, an LSTM on the same data, kept for the comparison: at most 20 epochs (65-100 s
+  # each here), as its closed-loop validation success stayed within 81-92 % over them, then the aggregation
+  # round (37 min at thesis scale), which lifts it from 90.4 to 98.6 % of the changed-parameter benchmark
+  # states (docs/training.md, "2026-12-18, evening"): the round fixes the errors its recurrent state compounds.
+  lstm_robust: {arch: lstm, nominal: 2000, perturbed: 7000, aggregate: true, max_epochs: 20}

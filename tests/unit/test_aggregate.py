@@ -278,8 +278,8 @@ def test_unit_weights_change_nothing_and_zero_weights_hide_their_targets(cfg, ki
 
 
 # ------------------------------------------------------------------ a job's rounds
-def test_the_default_robust_job_is_an_fnn_that_aggregates(tmp_path):
-    """conf's robust job (``fnn_robust``, no override of its ``aggregate``): the FNN's
+def test_the_robust_fnn_job_aggregates_when_switched_on(tmp_path):
+    """conf's robust job (``fnn_robust``, an FNN) with ``aggregate: true``: the FNN's
     round labels the visited steps and fine-tunes on them like the LSTM's below."""
     from rwip.stages._app import execute
     from rwip.stages.train import run
@@ -287,7 +287,8 @@ def test_the_default_robust_job_is_an_fnn_that_aggregates(tmp_path):
     assert compose(["plant.source=config"]).evaluate.roles.robust_nn == "fnn_robust"
     over = [s for s in SHORT if not s.startswith("train.jobs.lstm_robust")] + [
         "train.epochs=2", "train.batch_size=400", "train.select.by=val_loss", "model.fnn.hidden=[16]",
-        "train.jobs.fnn_robust.nominal=4", "train.jobs.fnn_robust.perturbed=6", "parallel.n_workers=1"]
+        "train.jobs.fnn_robust.nominal=4", "train.jobs.fnn_robust.perturbed=6", "parallel.n_workers=1",
+        "train.jobs.fnn_robust.aggregate=true"]
     x, u, p = lqr_rollouts(compose(over), 6, 1.0, seed=0)
     write_clean_set(tmp_path / "data/clean/nominal", x, u, p, 0.01)
     x, u, p = lqr_rollouts(compose(over), 8, 1.0, seed=1, perturbed=True)

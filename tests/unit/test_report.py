@@ -347,19 +347,23 @@ def test_methods_name_the_expert_that_made_the_data_and_the_aggregation():
     from rwip.config import compose
     from rwip.report.methods import methods_text
 
-    cfg = compose(["plant.source=config"])
+    cfg = compose(["plant.source=config", "train.jobs.fnn_robust.aggregate=true"])
     default, agg = methods_text(cfg), cfg.train.aggregate
     assert "the stabilising expert, `ocp.terminal: lqr`" in default
-    jobs = ", ".join(f"`{n}`" for n, j in cfg.train.jobs.items() if j.aggregate)
-    assert (f"**Closed-loop aggregation** (`train.aggregate`, {jobs}): {agg.rounds} round(s) of {agg.rollouts} "
+    assert (f"**Closed-loop aggregation** (`train.aggregate`, `fnn_robust`): {agg.rounds} round(s) of {agg.rollouts} "
             f"rollouts") in default and f"every {agg.label_every}th visited state" in default
+    off = methods_text(compose(["plant.source=config", "train.jobs.fnn_robust.aggregate=false",
+                                "train.jobs.lstm_robust.aggregate=false"]))
+    assert "**Closed-loop aggregation** (`train.aggregate`): off." in off
     thesis = methods_text(compose(["plant.source=config", "ocp=thesis_4s", "train.aggregate.rounds=0"]))
     assert "the thesis's exact problem, `ocp.terminal: none`" in thesis and "stabilising" not in thesis
     assert "**Closed-loop aggregation** (`train.aggregate`): off." in thesis
     assert "ocp.expert_Q" not in thesis and "ocp.window_box" not in thesis
-    mined = methods_text(compose(["plant.source=config", "train.aggregate.candidates=4000"]))
+    mined = methods_text(compose(["plant.source=config", "train.jobs.fnn_robust.aggregate=true",
+                                  "train.aggregate.candidates=4000"]))
     assert f"{agg.rollouts} rollouts of the network from random states (the least settled of 4000 rolled out)" in mined
-    plain = methods_text(compose(["plant.source=config", "train.aggregate.candidates=null"]))
+    plain = methods_text(compose(["plant.source=config", "train.jobs.fnn_robust.aggregate=true",
+                                  "train.aggregate.candidates=null"]))
     assert "least settled" not in plain
     fast = methods_text(compose(["plant.source=config", "ocp.expert_Q=[1e6,1e6,1e4,2e3,0.01,0.01]"]))
     assert "`ocp.expert_Q` = diag(1e+06, 1e+06, 10000, 2000, 0.01, 0.01)" in fast

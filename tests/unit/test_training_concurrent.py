@@ -115,22 +115,23 @@ def test_only_out_of_date_jobs_are_planned(cfg, data, alone):
     assert ahead_plan(longer, "lstm_robust", Paths(alone.read_root, alone.read_root / "hydra-run")) == []
 
 
-def test_the_thesis_jobs_start_with_the_aggregating_one_as_their_measured_times_rank_them():
-    # Measured at thesis scale (docs/training.md): fnn_robust 38 min (14 of them its round),
-    # lstm_robust ~25 min at 20 epochs, rnn_nominal 18 min, fnn_nominal 7.5 min. A cost of
-    # trajectories x epochs x architecture alone put the RNN and LSTM first and the
-    # robust FNN, the longest, third.
+def test_the_thesis_jobs_start_with_the_aggregating_lstm_as_the_measured_times_rank_it():
+    # Measured at thesis scale (docs/training.md): lstm_robust 54.5 min for its 20 epochs
+    # plus 37 min for its round, rnn_nominal 28.5 min, fnn_robust 25 min, fnn_nominal
+    # 7.2 min (2026-12-18, a loaded machine). A cost of trajectories x epochs x
+    # architecture alone put fnn_robust, then the longest with its round, third.
     thesis = compose([])
-    assert longest_first(thesis, list(thesis.train.jobs)) == ["fnn_robust", "lstm_robust", "rnn_nominal",
-                                                               "fnn_nominal"]
-    # The round is what makes it the longest: without it, it trains like a larger fnn_nominal.
-    no_round = compose(["train.aggregate.rounds=0"])
-    assert longest_first(no_round, list(no_round.train.jobs))[:2] == ["lstm_robust", "fnn_robust"]
+    order = longest_first(thesis, list(thesis.train.jobs))
+    assert order[0] == "lstm_robust" and order[-1] == "fnn_nominal"
     # Each round adds its labels and its fine-tuning, and only to the aggregating job.
+    no_round = compose(["train.aggregate.rounds=0"])
     two = compose(["train.aggregate.rounds=2"])
-    one_round = expected_cost(thesis, "fnn_robust") - expected_cost(no_round, "fnn_robust")
-    assert expected_cost(two, "fnn_robust") - expected_cost(thesis, "fnn_robust") > one_round > 0
-    assert expected_cost(two, "fnn_nominal") == expected_cost(no_round, "fnn_nominal")
+    one_round = expected_cost(thesis, "lstm_robust") - expected_cost(no_round, "lstm_robust")
+    assert expected_cost(two, "lstm_robust") - expected_cost(thesis, "lstm_robust") > one_round > 0
+    assert expected_cost(two, "fnn_robust") == expected_cost(no_round, "fnn_robust")
+    # A round puts an FNN job ahead of the FNN and RNN jobs without one.
+    fnn_round = compose(["train.jobs.fnn_robust.aggregate=true", "train.jobs.lstm_robust.aggregate=false"])
+    assert longest_first(fnn_round, list(fnn_round.train.jobs))[:2] == ["fnn_robust", "lstm_robust"]
 
 
 def test_a_sibling_whose_data_cannot_be_read_is_left_to_its_own_stage(cfg, data, tmp_path):

@@ -104,10 +104,11 @@ def test_resume_identity_and_its_hash_are_pinned(root, tmp_path, name, over, ide
     # Neither the epochs (the job's own included) nor the patience nor the aggregation rounds
     # (nor whether the job runs them) restart the first fit.
     later = compose(PIN + over + ["train.epochs=2", "train.select.patience=5", "train.aggregate.rounds=3",
-                                  "train.num_threads=0", f"train.jobs.{name}.max_epochs=1",
-                                  f"train.jobs.{name}.aggregate=true"])
-    assert resume_identity(later, later.train.jobs[name], build_network(later, job.arch), data, torch.device("cpu"),
-                           FitSettings.from_config(later, later.train.jobs[name]), None) == identity
+                                  "train.num_threads=0", f"train.jobs.{name}.max_epochs=1"])
+    switched = compose(PIN + over + [f"train.jobs.{name}.aggregate=true"])
+    assert resume_identity(switched, switched.train.jobs[name], build_network(switched, job.arch), data,
+                           torch.device("cpu"), FitSettings.from_config(switched, switched.train.jobs[name]),
+                           None) == identity
     assert _checkpoint_hash(root, tmp_path, later, name) == pinned
 
 
