@@ -347,11 +347,11 @@ def test_methods_name_the_expert_that_made_the_data_and_the_aggregation():
     from rwip.config import compose
     from rwip.report.methods import methods_text
 
-    cfg = compose(["plant.source=config", "train.jobs.fnn_robust.aggregate=true"])
+    cfg = compose(["plant.source=config", "train.jobs.fnn_robust.aggregate=true", "train.jobs.lstm_robust.aggregate=true"])
     default, agg = methods_text(cfg), cfg.train.aggregate
     assert "the stabilising expert, `ocp.terminal: lqr`" in default
-    assert (f"**Closed-loop aggregation** (`train.aggregate`, `fnn_robust`): {agg.rounds} round(s) of {agg.rollouts} "
-            f"rollouts") in default and f"every {agg.label_every}th visited state" in default
+    assert (f"**Closed-loop aggregation** (`train.aggregate`, `fnn_robust`, `lstm_robust`): {agg.rounds} round(s) of "
+            f"{agg.rollouts} rollouts") in default and f"every {agg.label_every}th visited state" in default
     off = methods_text(compose(["plant.source=config", "train.jobs.fnn_robust.aggregate=false",
                                 "train.jobs.lstm_robust.aggregate=false"]))
     assert "**Closed-loop aggregation** (`train.aggregate`): off." in off

@@ -93,9 +93,8 @@ class AggregateSection(Section):
 
     rounds: int = Field(ge=0, le=20, description="roll out, label, fine-tune; 0: off")
     rollouts: int = Field(ge=1, description="closed-loop rollouts per round")
-    candidates: int | None = Field(default=None, ge=1,
-                                   description="rollouts simulated per round to label the `rollouts` least settled "
-                                               "of; null: label every rollout drawn")
+    candidates: int | None = Field(ge=1, description="rollouts simulated per round to label the `rollouts` least "
+                                                     "settled of; null: label every rollout drawn")
     label_every: int = Field(ge=1, description="control steps between expert labels along a rollout")
     epochs: int = Field(ge=1, description="fine-tuning epochs after each round")
     shard_size: int = Field(ge=1, description="rollouts per Parquet shard (and per Dask task)")
