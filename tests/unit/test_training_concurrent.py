@@ -129,7 +129,7 @@ def test_the_thesis_jobs_start_with_the_aggregating_lstm_as_the_measured_times_r
     one_round = expected_cost(thesis, "lstm_robust") - expected_cost(no_round, "lstm_robust")
     assert expected_cost(two, "lstm_robust") - expected_cost(thesis, "lstm_robust") > one_round > 0
     assert expected_cost(two, "fnn_robust") == expected_cost(no_round, "fnn_robust")
-    # A round puts an FNN job ahead of the FNN and RNN jobs without one.
+    # A round puts an FNN job ahead of every job without one, the LSTM included.
     fnn_round = compose(["train.jobs.fnn_robust.aggregate=true", "train.jobs.lstm_robust.aggregate=false"])
     assert longest_first(fnn_round, list(fnn_round.train.jobs))[:2] == ["fnn_robust", "lstm_robust"]
 

@@ -23,12 +23,11 @@ success criterion ``evaluate.success``), so a state's result means the same in b
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
-
-import math
 
 import numpy as np
 import pandas as pd
