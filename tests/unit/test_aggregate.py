@@ -13,6 +13,7 @@ import torch
 
 from rwip.config import compose
 from rwip.config.load import compose_dict
+from rwip.criteria import blown_up, is_success, settling_margin
 from rwip.data.windows import SequenceSet, WindowSet
 from rwip.evaluation.rollout import RolloutSettings
 from rwip.ocp.solver import cached_solver
@@ -202,7 +203,9 @@ def test_a_round_with_candidates_labels_the_least_settled_of_them(net, tmp_path)
     x0, p, _ = draw_rollouts(c.train.aggregate, c.sampling, PlantParams(), c.plant.mass_holder_height,
                              "lstm_robust", 1, range(12))
     every = roll_out(net, x0, p, settings, 0.0, 0, np.random.default_rng(0))
-    _, margin = hardest(every, settings.dt, settings.criterion, 6)
+    # The criterion's own definitions, not the function under test: a blow-up ranks first.
+    margin = np.where(blown_up(every.x, settings.criterion.blowup), np.inf,
+                      settling_margin(every.x, settings.dt, settings.criterion))
     kept = meta["traj_id"].to_numpy()
     assert len(set(kept)) == 6 and kept.max() < 12
     dropped = np.setdiff1d(np.arange(12), kept)
@@ -211,7 +214,8 @@ def test_a_round_with_candidates_labels_the_least_settled_of_them(net, tmp_path)
     np.testing.assert_allclose(meta["margin"], margin[kept], rtol=1e-6)
     # The stored rollouts are the candidates' own, at their draw indices.
     np.testing.assert_allclose(_steps_x(steps, 6), every.x[kept], rtol=1e-7, atol=1e-6)
-    assert run["candidates_settled"] == pytest.approx(np.mean(margin <= 1.0))
+    assert run["candidates_settled"] == pytest.approx(np.mean(is_success(every.x, settings.dt, settings.criterion)))
+    np.testing.assert_array_equal(hardest(every, settings.dt, settings.criterion, 6)[0], np.sort(kept))
     # Killed after one shard and resumed: the same choice, bitwise the same shards.
     again = tmp_path / "again"
     _round(c, net, again, max_shards=1)

@@ -425,7 +425,7 @@ def run_round(spec: RoundSpec, agg: Any, sampling: Any, nominal: PlantParams, ho
                                for f in dataclasses.fields(Rollouts)))
             ids, margin = hardest(every, settings.dt, settings.criterion, agg.rollouts)
             extra = {"candidates": int(agg.candidates),
-                     "candidates_settled": float(np.mean(margin <= 1.0))}
+                     "candidates_settled": float(np.mean(is_success(every.x, settings.dt, settings.criterion)))}
             for i in todo:
                 rows = ids[np.asarray(ranges[i])]
                 parts.append((i, rows, Rollouts(every.x[rows], every.obs[rows], every.applied[rows],
