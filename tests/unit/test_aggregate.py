@@ -216,10 +216,14 @@ def test_a_round_with_candidates_labels_the_least_settled_of_them(net, tmp_path)
     np.testing.assert_allclose(_steps_x(steps, 6), every.x[kept], rtol=1e-7, atol=1e-6)
     assert run["candidates_settled"] == pytest.approx(np.mean(is_success(every.x, settings.dt, settings.criterion)))
     np.testing.assert_array_equal(hardest(every, settings.dt, settings.criterion, 6)[0], np.sort(kept))
-    # Killed after one shard and resumed: the same choice, bitwise the same shards.
+    # Killed after one shard and resumed: the same choice, the finished shard kept (not
+    # solved again), bitwise the same shards.
     again = tmp_path / "again"
     _round(c, net, again, max_shards=1)
-    _round(c, net, again)
+    first = next(round_store(again, 1).meta_dir.glob("shard-*.parquet"))
+    written = first.stat().st_mtime_ns
+    resumed = _round(c, net, again)
+    assert resumed["shards_resumed"] == 1 and first.stat().st_mtime_ns == written
     for i in range(3):
         for sub in ("steps", "meta"):
             name = f"{sub}/shard-{i:05d}.parquet"

@@ -138,7 +138,7 @@ def test_a_damaged_finished_shard_is_refused_with_a_recovery_line_and_solved_aga
     else:  # another shard's metadata under this shard's name
         store.meta_path(1).write_bytes(store.meta_path(0).read_bytes())
     # Readers refuse it, naming the shard and how to recover.
-    with pytest.raises(DataError, match=r"shard 1 is .*rerun the stage"):
+    with pytest.raises(DataError, match=r"shard 1: .*rerun the stage"):
         store.read_meta(expect_n=6)
     # The generator repairs it: only that shard is solved again, to the same data.
     rep = generate_set(spec, store, client=None, progress=False)

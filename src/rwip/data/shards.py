@@ -36,7 +36,7 @@ import json
 import logging
 import shutil
 from pathlib import Path
-from typing import Any, Iterator, Mapping
+from typing import Any, Iterator, Mapping, Sequence
 
 import numpy as np
 import pandas as pd
@@ -177,14 +177,15 @@ class ShardStore:
                 done.add(i)
         return done
 
-    def problem(self, index: int, ids: range | None = None) -> str | None:
+    def problem(self, index: int, ids: Sequence[int] | None = None) -> str | None:
         """Why finished shard ``index`` cannot be used, or ``None`` if it can.
 
         Parameters
         ----------
         index : int
-        ids : range, optional
-            The trajectory ids the shard must hold (:func:`shard_ranges`).
+        ids : sequence of int, optional
+            The trajectory ids the shard must hold, in any order (:func:`shard_ranges`, or
+            the draw indices an aggregation round chose).
         """
         try:
             meta_ids = pq.read_table(self.meta_path(index), columns=["traj_id"]).column(0).to_numpy()
@@ -192,8 +193,8 @@ class ShardStore:
         except Exception as exc:  # noqa: BLE001 - pyarrow raises several types for a damaged file
             return f"unreadable ({type(exc).__name__}: {str(exc).splitlines()[0][:120]})"
         held = np.sort(meta_ids)
-        if ids is not None and not np.array_equal(held, np.asarray(ids)):
-            return f"holds trajectories {held[:3].tolist()}… instead of {ids.start}..{ids.stop - 1}"
+        if ids is not None and not np.array_equal(held, want := np.sort(np.asarray(ids))):
+            return f"it holds trajectories {held[:3].tolist()}… instead of {want[:3].tolist()}…"
         unique, counts = np.unique(steps_ids, return_counts=True)
         if len(held) == 0 or not np.array_equal(unique, held):
             return "its steps and metadata hold different trajectories"
@@ -201,8 +202,10 @@ class ShardStore:
             return "its trajectories have different numbers of steps"
         return None
 
-    def repair(self, ranges: list[range]) -> dict[int, str]:
+    def repair(self, ranges: Sequence[Sequence[int]]) -> dict[int, str]:
         """Check every finished shard; remove the unusable ones so that they are solved again.
+
+        ``ranges[i]``: the trajectory ids shard ``i`` must hold.
 
         Returns
         -------
@@ -213,7 +216,7 @@ class ShardStore:
         for i in sorted(self.finished()):
             why = self.problem(i, ranges[i] if i < len(ranges) else None)
             if why is not None:
-                log.warning("%s: shard %d is %s; removed, it is solved again", self.folder, i, why)
+                log.warning("%s: shard %d: %s; removed, it is solved again", self.folder, i, why)
                 self.meta_path(i).unlink(missing_ok=True)
                 self.steps_path(i).unlink(missing_ok=True)
                 removed[i] = why
@@ -245,7 +248,7 @@ class ShardStore:
         for i in sorted(self.finished()):
             why = self.problem(i)
             if why is not None:
-                raise DataError(f"{self.folder}: shard {i} is {why}; rerun the stage that wrote it "
+                raise DataError(f"{self.folder}: shard {i}: {why}; rerun the stage that wrote it "
                                 "(e.g. dvc repro generate@<set>): it checks its shards and solves a damaged one again")
         meta = pd.concat([read_parquet(f, required=("traj_id",)) for f in files], ignore_index=True)
         meta = meta.sort_values("traj_id", kind="stable").reset_index(drop=True)

@@ -401,22 +401,14 @@ def run_round(spec: RoundSpec, agg: Any, sampling: Any, nominal: PlantParams, ho
     extra: dict[str, Any] = {}
     with store.writer(spec.manifest()):
         store.prepare(spec.manifest(), overwrite)
-        store.repair(ranges)
-        done = store.finished()
-        todo = [i for i in range(len(ranges)) if i not in done]
         t0 = time.perf_counter()
         n_draw = agg.rollouts if agg.candidates is None else agg.candidates
         x0, params, draws = draw_rollouts(agg, sampling, nominal, holder_height, spec.job, spec.round_k,
                                           range(n_draw))
         noise, delay = agg.plants.sensor_noise, agg.plants.delay_steps
-        parts = []
-        margin = None
+        margin = every = None
         if agg.candidates is None:
             ids = np.arange(agg.rollouts)
-            for i in todo:
-                rows = np.asarray(ranges[i])
-                parts.append((i, rows, roll_out(net, x0[rows], params[rows], settings, noise, delay,
-                                                _noise_rng(agg, spec.round_k, i))))
         else:
             chunks = [np.asarray(r) for r in shard_ranges(agg.candidates, agg.shard_size)]
             sims = [roll_out(net, x0[rows], params[rows], settings, noise, delay, _noise_rng(agg, spec.round_k, j))
@@ -426,8 +418,19 @@ def run_round(spec: RoundSpec, agg: Any, sampling: Any, nominal: PlantParams, ho
             ids, margin = hardest(every, settings.dt, settings.criterion, agg.rollouts)
             extra = {"candidates": int(agg.candidates),
                      "candidates_settled": float(np.mean(is_success(every.x, settings.dt, settings.criterion)))}
-            for i in todo:
-                rows = ids[np.asarray(ranges[i])]
+        # Each shard's draw indices; a finished shard is checked against its own (a mined
+        # round's are known only once its candidates are rolled out again).
+        expected = [ids[np.asarray(r)] for r in ranges]
+        store.repair(expected)
+        done = store.finished()
+        todo = [i for i in range(len(ranges)) if i not in done]
+        parts = []
+        for i in todo:
+            rows = expected[i]
+            if every is None:
+                parts.append((i, rows, roll_out(net, x0[rows], params[rows], settings, noise, delay,
+                                                _noise_rng(agg, spec.round_k, i))))
+            else:
                 parts.append((i, rows, Rollouts(every.x[rows], every.obs[rows], every.applied[rows],
                                                 every.params[rows])))
         rollout_s = time.perf_counter() - t0
@@ -436,7 +439,7 @@ def run_round(spec: RoundSpec, agg: Any, sampling: Any, nominal: PlantParams, ho
         def handle(out: tuple[int, pd.DataFrame, pd.DataFrame]) -> None:
             nonlocal solve_s
             index, steps, stats = out
-            rows = ids[np.asarray(ranges[index])]
+            rows = expected[index]
             tables = [pd.DataFrame({"round": spec.round_k, "traj_id": rows.astype(np.int64)}),
                       draws.iloc[rows].reset_index(drop=True),
                       pd.DataFrame(x0[rows], columns=list(X0_COLUMNS)),
