@@ -147,15 +147,15 @@ train:
     rollouts: 200
     candidates: null
     label_every: 20
-    epochs: 10
+    epochs: 6
     shard_size: 25
     seed: 7
     plants:
       mass_frac:
       - 0.0
-      - 0.3
+      - 0.45
       spring_scale:
-      - 0.8
+      - 0.7
       - 1.0
       friction_scale:
       - 0.8
@@ -221,7 +221,7 @@ evaluate:
   roles:
     nominal_nn: fnn_nominal
     rnn_nn: rnn_nominal
-    robust_nn: fnn_robust
+    robust_nn: lstm_robust
   response_traj: 0
   backend: onnx
   torch_threads: 1

@@ -22,8 +22,7 @@ mpc:
 roles:                  # which policy stands for which thesis network
   nominal_nn: fnn_nominal
   rnn_nn: rnn_nominal
-  robust_nn: fnn_robust     # the thesis's robust NN is an LSTM (lstm_robust here): on this expert's data
-                          # an FNN is far more robust (docs/training.md)
+  robust_nn: lstm_robust  # the thesis's network; fnn_robust is its memoryless ablation (docs/training.md)
 response_traj: 0        # nominal test trajectory shown in Figs 4-3/4-4
 backend: onnx            # runtime of trained models/<name> folders: onnx | torchscript | torch
 torch_threads: 1        # torch intra-op threads (0: torch's default); 1 is fastest for

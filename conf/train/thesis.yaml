@@ -22,19 +22,25 @@ select:                 # which epoch becomes the model (rwip.training.selection
 aggregate:               # closed-loop data aggregation (DAgger) of the jobs with `aggregate: true`
                          # (rwip.training.aggregate; docs/training.md, "Closed-loop data aggregation")
   rounds: 1              # each: roll the network out, label the visited states with the expert, fine-tune;
-                         # one round costs ~14 min for an FNN job at thesis scale on 2 shared cores, ~25 for an
-                         # LSTM job (docs/training.md). lstm_robust aggregates; switch another job on with
+                         # one round costs ~50 min for the LSTM job at thesis scale on 2 shared cores
+                         # (docs/training.md). lstm_robust aggregates; switch another job on with
                          # train.jobs.<job>.aggregate=true (its first fit is resumed, not retrained)
   rollouts: 200          # closed-loop rollouts per round, random states, plants from `plants`
   candidates: null       # rollouts simulated to label the `rollouts` least settled of them (the network's
-                         # failures first); null: label every rollout drawn
+                         # failures first); null: label every rollout drawn. 1000 helps the LSTM less than
+                         # the wider `plants` below, and makes the FNN worse (docs/training.md,
+                         # "2026-12-18, night" and "evening")
   label_every: 20        # control steps between expert labels along a rollout (0.2 s; ~0.1 s a label)
-  epochs: 10             # fine-tuning epochs per round, kept by train.select like the first fit
+  epochs: 6              # fine-tuning epochs per round, kept by train.select like the first fit; of 10, the
+                         # wide round's selection kept epoch 6 (docs/training.md, "2026-12-18, night")
   shard_size: 25         # rollouts per Parquet shard / Dask task
   seed: 7
-  plants:                # domain randomisation of the rollouts (independent of robustness.*)
-    mass_frac: ${sampling.perturbation.mass_frac}
-    spring_scale: ${sampling.perturbation.spring_scale}
+  plants:                # domain randomisation of the rollouts (independent of robustness.*). Wider than the
+                         # training data's box (sampling.perturbation: mass [0, 0.3], springs [0.8, 1]):
+                         # against that box, the LSTM's round lifts its box's heavy, soft corner 60.5 -> 77 %
+                         # and the random changed-parameter states 98.6 -> 99.2 % ("2026-12-18, night")
+    mass_frac: [0.0, 0.45]
+    spring_scale: [0.7, 1.0]
     friction_scale: ${sampling.perturbation.friction_scale}
     rest_offset: [0.0, 0.0]   # rad, theta1_0 and theta2_0 each uniform in it (the twin's: 0.004, -0.007)
     sensor_noise: 0.0         # rad/s rms on the measured rates (the twin's gyro: 0.01)
@@ -47,13 +53,13 @@ jobs:                    # first n trajectories of each clean training set; aggr
                          # after the first fit; max_epochs: a cap on train.epochs for this job (null: none)
   fnn_nominal: {arch: fnn, nominal: 4800, perturbed: 0, aggregate: false, max_epochs: null}
   rnn_nominal: {arch: rnn, nominal: 4800, perturbed: 0, aggregate: false, max_epochs: null}
-  # The robust NN (evaluate.roles.robust_nn): an FNN on the changed-parameter data. On the default expert's
-  # data it settles 98.2 % of the changed-parameter benchmark states against the LSTM's 86.0 % on the same
-  # data (docs/training.md, "Measured at thesis scale (2026-12-17, night)"). No aggregation round: on three
-  # draws a round left this FNN equal or worse, however its rollouts were chosen ("2026-12-18, evening").
+  # An FNN on the changed-parameter data: the memoryless ablation of lstm_robust. It settles 98.2 % of the
+  # changed-parameter benchmark states. No aggregation round: on three draws a round left this FNN equal or
+  # worse, however its rollouts were chosen (docs/training.md, "2026-12-18, evening").
   fnn_robust: {arch: fnn, nominal: 2000, perturbed: 7000, aggregate: false, max_epochs: null}
-  # The thesis's robust network, an LSTM on the same data, kept for the comparison: at most 20 epochs (65-100 s
-  # each here), as its closed-loop validation success stayed within 81-92 % over them, then the aggregation
-  # round (37 min at thesis scale), which lifts it from 90.4 to 98.6 % of the changed-parameter benchmark
-  # states (docs/training.md, "2026-12-18, evening"): the round fixes the errors its recurrent state compounds.
+  # The robust NN (evaluate.roles.robust_nn), the thesis's LSTM on the same data: at most 20 epochs (65-100 s
+  # each here), as its closed-loop validation success stayed within 81-92 % over them, then one aggregation
+  # round on plants from the wider box above. That lifts it from 90.4 to 99.2 % of the changed-parameter
+  # benchmark states, above the FNN at the box's heavy, soft corner and outside the box
+  # (docs/training.md, "2026-12-18, night").
   lstm_robust: {arch: lstm, nominal: 2000, perturbed: 7000, aggregate: true, max_epochs: 20}

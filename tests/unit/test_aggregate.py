@@ -32,7 +32,9 @@ SHORT = [
     "model.lstm.hidden=16", "model.lstm.head=[16]", "model.lstm.dropout=0.0", "model.lstm.chunk=0",
     "train.aggregate.rollouts=6", "train.aggregate.label_every=20", "train.aggregate.shard_size=2",
     "train.aggregate.rounds=1", "train.aggregate.epochs=2", "train.parallel_jobs=1",
-    "train.jobs.lstm_robust.aggregate=true",  # the sequences' aggregation (conf's aggregating job is an FNN)
+    # A plain round: the candidates' tests below set their own.
+    "train.aggregate.candidates=null",
+    "train.jobs.lstm_robust.aggregate=true",
 ]
 
 
@@ -292,7 +294,6 @@ def test_the_robust_fnn_job_aggregates_when_switched_on(tmp_path):
     from rwip.stages._app import execute
     from rwip.stages.train import run
 
-    assert compose(["plant.source=config"]).evaluate.roles.robust_nn == "fnn_robust"
     over = [s for s in SHORT if not s.startswith("train.jobs.lstm_robust")] + [
         "train.epochs=2", "train.batch_size=400", "train.select.by=val_loss", "model.fnn.hidden=[16]",
         "train.jobs.fnn_robust.nominal=4", "train.jobs.fnn_robust.perturbed=6", "parallel.n_workers=1",

@@ -123,17 +123,18 @@ def _evaluate(paths: Paths, cfg, rng) -> pd.DataFrame:
 def _rig(paths: Paths, cfg) -> None:
     """``data/rig_trials``: Tables 4.5 and 4.6 (rig.trials' own table functions)."""
     rows = []
-    for policy in ("fnn_nominal", "fnn_robust", "lqr"):
+    nominal, robust = cfg.evaluate.roles.nominal_nn, cfg.evaluate.roles.robust_nn
+    policies = [nominal, robust, "lqr"]
+    for policy in policies:
         for mass in (0, 100, 200, 300):
             for i in range(2):
-                ok = mass < 200 or i == 0 and policy == "fnn_robust"
+                ok = mass < 200 or i == 0 and policy == robust
                 rows.append({"policy": policy, "mass_g": mass, "position": i, "success": ok,
                              "completed": not (mass == 300 and i == 1), "cost": 2.0 + mass / 100 + i})
     results = pd.DataFrame(rows)
     roles = trials.thesis_roles(cfg)
     out = paths.rig_trials(write=True)
     out.mkdir(parents=True, exist_ok=True)
-    policies = ["fnn_nominal", "fnn_robust", "lqr"]
     for name, df in (("table_4_5", trials.table_4_5(results, policies, roles)),
                      ("table_4_6", trials.table_4_6(results, policies, roles))):
         df.to_csv(out / f"{name}.csv", index=False)
