@@ -24,6 +24,7 @@ import itertools
 import pandas as pd
 
 from rwip.evaluation.protocols import KEY_COLUMNS
+from rwip.evaluation.robustness import attach_ceiling
 from rwip.evaluation.stats import mcnemar_exact
 
 
@@ -62,6 +63,12 @@ def main() -> None:
     parser.add_argument("--ceiling", help="results.parquet whose ceiling costs to use for J/J_ceiling")
     args = parser.parse_args()
     res = load(args.specs)
+    if args.ceiling:
+        # The ceiling's verdicts and costs as the robustness stage joins them, from a run that has them.
+        taken = ["verdict", "achievable", "cost_ceiling", "ceiling_solved", "cost_ratio"]
+        ceiling = (pd.read_parquet(args.ceiling, columns=[*KEY_COLUMNS, "verdict", "achievable", "cost_ceiling"])
+                   .drop_duplicates(list(KEY_COLUMNS)).rename(columns={"cost_ceiling": "cost"}))
+        res = attach_ceiling(res.drop(columns=taken, errors="ignore"), ceiling)
     rnd = res[(res["protocol"] == "random") & (res["group"] == "perturbed")]
     compare("random protocol, changed parameters", rnd)
     grid = res[res["protocol"] == "map"]
@@ -70,10 +77,6 @@ def main() -> None:
     for cell in args.cell:
         compare(f"map cell {cell}", grid[grid["group"].str.startswith(cell)])
     ok = rnd[rnd["success"]]
-    if args.ceiling:
-        ceiling = pd.read_parquet(args.ceiling, columns=[*KEY_COLUMNS, "cost_ceiling"]).drop_duplicates(list(KEY_COLUMNS))
-        ok = ok.drop(columns=["cost_ceiling"], errors="ignore").merge(ceiling, on=list(KEY_COLUMNS))
-        ok = ok.assign(cost_ratio=ok["cost"] / ok["cost_ceiling"])
     print("J/J_ceiling mean over random-state successes:", ok.groupby("policy")["cost_ratio"].mean().round(3).to_dict())
 
 
