@@ -261,6 +261,7 @@ stages:
       - src/rwip/evaluation/__init__.py
       - src/rwip/evaluation/data.py
       - src/rwip/evaluation/figures.py
+      - src/rwip/evaluation/mpc.py
       - src/rwip/evaluation/policies.py
       - src/rwip/evaluation/rollout.py
       - src/rwip/evaluation/run.py

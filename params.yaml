@@ -190,7 +190,7 @@ train:
       nominal: 2000
       perturbed: 7000
       aggregate: true
-      max_epochs: 20
+      max_epochs: 12
 evaluate:
   policies:
   - free

@@ -168,3 +168,36 @@ def test_stage_runs_mpc_on_its_first_trajectories_and_reports_its_timing(tmp_pat
     mpc = metrics["policies"]["mpc"]["nominal"]
     assert mpc["n"] == 2 and mpc["successes"] == 2, mpc
     assert metrics["policies"]["lqr"]["nominal"]["n"] == n
+
+
+def test_mpc_episodes_on_two_workers_are_bitwise_those_run_here(small_config):
+    """The stages share MPC's episodes out over Dask workers (rwip.evaluation.mpc): the
+    rollouts and the solve counts must not depend on it."""
+    from rwip.evaluation import RolloutSettings
+    from rwip.evaluation.mpc import mpc_client, mpc_rollout, mpc_spec
+
+    from .evaluation_sets import EVAL, initial_states
+
+    cfg = small_config([*EVAL, "ocp.horizon=0.3", "evaluate.mpc.horizon=0.2", "evaluate.mpc.recompute_every=2",
+                        "parallel.n_workers=2"])
+    _build_solver(cfg, cfg.evaluate.mpc.horizon)  # skips without the OCP solver
+    settings = RolloutSettings.from_config(cfg)
+    spec = mpc_spec(cfg)
+    rng = np.random.default_rng(11)
+    x0 = initial_states(rng, 3)
+    h = cfg.plant.mass_holder_height
+    params = np.stack([PlantParams().perturbed(m, k, 1.0, holder_height=h).to_vector()
+                       for m, k in ((0.0, 1.0), (0.2, 0.9), (0.3, 0.8))])
+    here, t_here = mpc_rollout(spec, x0, params, settings, None)
+    with mpc_client(cfg.parallel, len(x0)) as client:
+        assert client is not None and len(client.scheduler_info()["workers"]) == 2
+        there, t_there = mpc_rollout(spec, x0, params, settings, client)
+    for field in ("x", "u", "u_cmd", "speed_limited"):
+        np.testing.assert_array_equal(getattr(there, field), getattr(here, field), err_msg=field)
+    assert here.x.shape == (3, cfg.ocp.n_steps + 1, 6)
+    assert t_here["n_solves"] == t_there["n_solves"] == 3 * cfg.ocp.n_steps // 2
+    assert t_here["n_failed"] == t_there["n_failed"]
+    # Each episode ran on its own plant: swapping two plants changes the rollouts.
+    swapped, _ = mpc_rollout(spec, x0, params[[0, 2, 1]], settings, None)
+    assert not np.array_equal(swapped.x[1], here.x[1])
+    np.testing.assert_array_equal(swapped.x[0], here.x[0])

@@ -42,11 +42,6 @@ from rwip.policies.builtin import BUILTIN, BuiltinPolicies
 log = logging.getLogger(__name__)
 
 
-def _grid_multiple(value: float, step: float) -> bool:
-    n = round(value / step)
-    return n >= 1 and abs(n * step - value) <= 1e-9 * max(1.0, value)
-
-
 def extra_label(path: str, taken: set[str]) -> str:
     """Table label of an extra policy: the file name (``policy.onnx`` gets its folder's
     name in front, ``fnn_nominal/policy.onnx``), unique among ``taken``."""
@@ -80,7 +75,7 @@ class PolicyFactory:
         self.plant = plant or Plant()
         self._nominal = nominal
         self._builtin: BuiltinPolicies | None = None
-        self._mpc_solver: Any = None
+        self._mpc_spec: Any = None
         self._loaded: dict[str, Policy] = {}
 
     # ------------------------------------------------------------------ parts
@@ -99,23 +94,19 @@ class PolicyFactory:
                                             plant=self.plant)
         return self._builtin
 
+    def mpc_spec(self) -> Any:
+        """The MPC (``evaluate.mpc``) as :class:`rwip.evaluation.mpc.MpcSpec`, checked once."""
+        if self._mpc_spec is None:
+            from rwip.evaluation.mpc import mpc_spec
+
+            self._mpc_spec = mpc_spec(self.cfg)
+        return self._mpc_spec
+
     def mpc_solver(self) -> Any:
         """The MPC's OCP solver (``evaluate.mpc.horizon``), built once."""
-        if self._mpc_solver is None:
-            mpc, ocp = self.cfg.evaluate.mpc, self.cfg.ocp
-            if not _grid_multiple(mpc.horizon, ocp.dt):
-                raise ConfigError(
-                    "evaluate.mpc.horizon", f"({mpc.horizon}) must be a multiple of ocp.dt ({ocp.dt})"
-                )
-            try:
-                from rwip.ocp import OcpProblem, build_solver
-            except ImportError as exc:
-                raise ConfigError(
-                    "evaluate.policies", f"'mpc' needs the OCP solver (rwip.ocp): {exc}"
-                ) from None
-            problem = OcpProblem.from_config(ocp, horizon=mpc.horizon)
-            self._mpc_solver = build_solver(problem, ocp, max_cpu_time=mpc.max_cpu_time)
-        return self._mpc_solver
+        from rwip.evaluation.mpc import mpc_solver
+
+        return mpc_solver(self.mpc_spec())
 
     def trained(self, name: str) -> Policy:
         """The trained model ``models/<name>`` as a policy."""

@@ -38,6 +38,7 @@ from rwip.errors import ConfigError, DataError
 from rwip.evaluation.ceiling import VERDICTS
 from rwip.evaluation.policies import PolicyFactory, policy_specs
 from rwip.evaluation.protocols import KEY_COLUMNS, StateGroup, all_groups
+from rwip.evaluation.mpc import mpc_client, mpc_rollout
 from rwip.evaluation.rollout import RolloutSettings, rollout, score
 from rwip.evaluation.stats import mcnemar_exact, wilson_interval
 from rwip.plant.plant import Plant
@@ -75,13 +76,14 @@ def resolve(name: str, roles: Any) -> str:
 
 
 def run_policies(cfg: Any, groups: list[StateGroup], factory: PolicyFactory, settings: RolloutSettings,
-                 plant: Plant) -> tuple[pd.DataFrame, dict[str, float]]:
+                 plant: Plant, client: Any | None = None) -> tuple[pd.DataFrame, dict[str, float]]:
     """Roll every configured policy out on every group; one row per (state, policy).
 
     Every group (a random set, a map cell) is one batch, split into batches of at most
     :data:`MAX_BATCH` states: batching a whole protocol at once (6000 map states) is
     slower, not faster, for the recurrent networks (``benchmarks/robustness.py``). MPC
-    runs the first ``robustness.mpc.random_n`` states of each random set and no map cell.
+    runs the first ``robustness.mpc.random_n`` states of each random set and no map cell,
+    an episode per task on ``client``'s workers (:mod:`rwip.evaluation.mpc`; None: here).
 
     Returns
     -------
@@ -109,8 +111,11 @@ def run_policies(cfg: Any, groups: list[StateGroup], factory: PolicyFactory, set
             for group in members:
                 for start in range(0, len(group), MAX_BATCH):
                     batch = group.rows(start, start + MAX_BATCH)
-                    policy, sub = factory.build(label, batch, extra, mpc_n=len(batch))
-                    result = rollout(policy, sub.x0, sub.params, settings, plant)
+                    if label == "mpc":
+                        result, _ = mpc_rollout(factory.mpc_spec(), batch.x0, batch.params, settings, client)
+                    else:
+                        policy, sub = factory.build(label, batch, extra)
+                        result = rollout(policy, sub.x0, sub.params, settings, plant)
                     sc = score(result, settings)
                     sc["margin"] = settling_margin(result.x, settings.dt, settings.criterion)
                     rows = batch.frame()
@@ -404,7 +409,11 @@ def run_robustness(cfg: Any, paths: Any, out_dir: Path, tracker: Tracker | None 
     if inputs is None:
         groups = all_groups(cfg, factory.nominal())
         inputs = RobustnessInputs(groups, load_ceiling(paths, cfg, groups))
-    results, seconds = run_policies(cfg, inputs.groups, factory, settings, plant)
+    mpc_n = cfg.robustness.mpc.random_n
+    episodes = sum(min(mpc_n, len(g)) for g in inputs.groups if g.protocol == "random") \
+        if ("mpc", None) in policy_specs(cfg) else 0
+    with mpc_client(cfg.parallel, episodes) as client:
+        results, seconds = run_policies(cfg, inputs.groups, factory, settings, plant, client)
     results = attach_ceiling(results, inputs.ceiling)
     write_parquet(results, out_dir / RESULTS)
 

@@ -171,15 +171,20 @@ def evaluate_policy(policy: Policy, test_set: Any, settings: RolloutSettings, pl
     t0 = time.perf_counter()
     result = rollout(policy, test_set.x0, test_set.params, settings, plant)
     seconds = time.perf_counter() - t0
+    return score_table(result, test_set, settings, label or policy.name), result, seconds
+
+
+def score_table(result: SimulationResult, test_set: Any, settings: RolloutSettings, label: str) -> pd.DataFrame:
+    """The rows of :func:`evaluate_policy` for rollouts ``result`` of ``test_set`` (B rows)."""
     scores = score(result, settings, test_set.cost_ocp)
     head = pd.DataFrame({
-        "policy": label or policy.name,
+        "policy": label,
         "set": test_set.name,
         "traj_id": np.asarray(test_set.traj_id, dtype=np.int64),
     })
     x0 = pd.DataFrame(np.asarray(test_set.x0), columns=list(X0_COLUMNS))
     p = pd.DataFrame(np.asarray(test_set.params), columns=list(PARAM_COLUMNS))
-    return pd.concat([head, x0, p, scores], axis=1), result, seconds
+    return pd.concat([head, x0, p, scores], axis=1)
 
 
-__all__ = ["RolloutSettings", "rollout", "score", "evaluate_policy"]
+__all__ = ["RolloutSettings", "rollout", "score", "score_table", "evaluate_policy"]

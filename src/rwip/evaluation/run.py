@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import time
 from pathlib import Path
 from typing import Any
 
@@ -30,7 +31,8 @@ from rwip.errors import ConfigError
 from rwip.evaluation import figures
 from rwip.evaluation.data import TestSet, load_test_set
 from rwip.evaluation.policies import PolicyFactory, policy_specs
-from rwip.evaluation.rollout import RolloutSettings, evaluate_policy
+from rwip.evaluation.mpc import mpc_client, mpc_rollout
+from rwip.evaluation.rollout import RolloutSettings, evaluate_policy, score_table
 from rwip.evaluation.summary import summarize, thesis_tables
 from rwip.paths import Paths
 from rwip.plant.plant import Plant
@@ -138,23 +140,33 @@ def run_evaluation(cfg: Any, paths: Paths, out_dir: Path, tracker: Tracker | Non
     mpc_timing: dict[str, dict[str, Any]] = {}
     responses: dict[str, np.ndarray] = {}
     response_set = ev.sets[0]
-    for label, extra in policy_specs(cfg):
-        for set_name, test_set in sets.items():
-            policy, sub = factory.build(label, test_set, extra)
-            if len(sub) == 0:
-                log.info("%s on %s: no trajectories (evaluate.mpc.n_traj = 0), skipped", label, set_name)
-                continue
-            df, result, seconds = evaluate_policy(policy, sub, settings, plant, label=label)
-            frames.append(df)
-            timing.setdefault(label, {})[set_name] = seconds
-            if label == "mpc":
-                steps = len(sub) * settings.n_steps
-                mpc_timing[set_name] = {**policy.timing(), "n_traj": len(sub), "rollout_s": seconds,
-                                        "s_per_step_per_traj": seconds / steps}
-            if set_name == response_set and ev.response_traj < len(sub):
-                responses[label] = result.x[ev.response_traj]
-            log.info("%s on %s: %d/%d successful in %.2f s", label, set_name, int(df["success"].sum()),
-                     len(df), seconds)
+    specs = policy_specs(cfg)
+    mpc_episodes = sum(min(ev.mpc.n_traj, len(s)) for s in sets.values()) if ("mpc", None) in specs else 0
+    # MPC's episodes are shared out over the workers (rwip.evaluation.mpc); the rest is cheap.
+    with mpc_client(cfg.parallel, mpc_episodes) as client:
+        for label, extra in specs:
+            for set_name, test_set in sets.items():
+                if label == "mpc":
+                    sub = test_set.head(min(ev.mpc.n_traj, len(test_set)))
+                    if len(sub) == 0:
+                        log.info("mpc on %s: no trajectories (evaluate.mpc.n_traj = 0), skipped", set_name)
+                        continue
+                    t0 = time.perf_counter()
+                    result, solves = mpc_rollout(factory.mpc_spec(), sub.x0, sub.params, settings, client)
+                    seconds = time.perf_counter() - t0
+                    df = score_table(result, sub, settings, label)
+                    mpc_timing[set_name] = {**solves, "n_traj": len(sub), "rollout_s": seconds,
+                                            "s_per_step_per_traj": seconds / (len(sub) * settings.n_steps),
+                                            "workers": 1 if client is None else len(client.scheduler_info()["workers"])}
+                else:
+                    policy, sub = factory.build(label, test_set, extra)
+                    df, result, seconds = evaluate_policy(policy, sub, settings, plant, label=label)
+                frames.append(df)
+                timing.setdefault(label, {})[set_name] = seconds
+                if set_name == response_set and ev.response_traj < len(sub):
+                    responses[label] = result.x[ev.response_traj]
+                log.info("%s on %s: %d/%d successful in %.2f s", label, set_name, int(df["success"].sum()),
+                         len(df), seconds)
     if not frames:
         raise ConfigError("evaluate.policies", "nothing was evaluated "
                           "(only mpc, with evaluate.mpc.n_traj = 0)")

@@ -151,18 +151,23 @@ class MpcPolicy(Policy):
         return out
 
     def timing(self) -> dict[str, float | int]:
-        """Solve statistics: count, failures, mean / median / max solver time (s) and
-        wall time per control step of one episode (s)."""
-        t = np.asarray(self.solve_times) if self.solve_times else np.array([np.nan])
-        w = np.asarray(self.wall_times) if self.wall_times else np.array([np.nan])
-        return {
-            "n_solves": int(self.n_solves),
-            "n_failed": int(self.n_failed),
-            "solve_time_mean_s": float(np.mean(t)),
-            "solve_time_median_s": float(np.median(t)),
-            "solve_time_max_s": float(np.max(t)),
-            "wall_per_solve_mean_s": float(np.mean(w)),
-        }
+        """:func:`solve_timing` of this policy's solves."""
+        return solve_timing(self.solve_times, self.wall_times, self.n_failed)
 
 
-__all__ = ["MpcPolicy", "shift_plan", "OcpSolverLike"]
+def solve_timing(solve_times: list[float], wall_times: list[float], n_failed: int) -> dict[str, float | int]:
+    """Solve statistics of an MPC run: count, failures, mean / median / max solver time (s)
+    and mean wall time per solve call (s)."""
+    t = np.asarray(solve_times) if solve_times else np.array([np.nan])
+    w = np.asarray(wall_times) if wall_times else np.array([np.nan])
+    return {
+        "n_solves": len(solve_times),
+        "n_failed": int(n_failed),
+        "solve_time_mean_s": float(np.mean(t)),
+        "solve_time_median_s": float(np.median(t)),
+        "solve_time_max_s": float(np.max(t)),
+        "wall_per_solve_mean_s": float(np.mean(w)),
+    }
+
+
+__all__ = ["MpcPolicy", "shift_plan", "solve_timing", "OcpSolverLike"]

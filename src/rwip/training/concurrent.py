@@ -49,15 +49,17 @@ log = logging.getLogger(__name__)
 
 #: Seconds on one core per trajectory and epoch of a first fit, by architecture: the
 #: training pass plus the closed-loop check of the validation tenth (``train.select``),
-#: which for an FNN is most of it. Measured at thesis scale on a 2-core machine
-#: (2026-12-15/18, docs/training.md): fnn_nominal 450 s for 52 epochs of 4800
-#: trajectories, fnn_robust's first fit 1434 s for 45 epochs of 9000 (1.8 and 3.5 ms),
-#: rnn_nominal 1080 s for 61 epochs of 4800 (3.7 ms), lstm_robust 65-100 s an epoch of
-#: 9000 (7-11 ms). Only the order of the jobs depends on these, not any result.
-ARCH_SECONDS = {"fnn": 2.5e-3, "rnn": 3.7e-3, "lstm": 9.0e-3}
-#: Solver seconds per aggregation label (one expert OCP from a visited state):
-#: 1101 s for 4000 labels of fnn_robust's round at thesis scale (2026-12-18).
-LABEL_SECONDS = 0.28
+#: which for an FNN is most of it. Measured at thesis scale on a 2-core machine shared by
+#: two trainings (2026-12-15/18, docs/training.md): fnn_nominal 450 s for 52 epochs of
+#: 4800 trajectories, fnn_robust's first fit 1434 s for 45 epochs of 9000 (1.8 and 3.5 ms),
+#: rnn_nominal 1080 s for 61 epochs of 4800 (3.7 ms), lstm_robust 20 epochs of 9000 in
+#: 54.5 min of the end-to-end run (18 ms; 7-11 ms on a quieter machine). Only the order of
+#: the jobs depends on these, not any result.
+ARCH_SECONDS = {"fnn": 2.5e-3, "rnn": 3.7e-3, "lstm": 1.8e-2}
+#: Solver seconds per aggregation label (one expert OCP from a visited state): 3102 s
+#: for the 4000 labels of lstm_robust's round on the default plants (2026-12-18, night;
+#: 0.28 s on the data's narrower box, where fewer labels fail).
+LABEL_SECONDS = 0.78
 #: The log of a job trained ahead, in its work folder.
 AHEAD_LOG = "ahead.log"
 
