@@ -201,3 +201,14 @@ def test_mpc_episodes_on_two_workers_are_bitwise_those_run_here(small_config):
     swapped, _ = mpc_rollout(spec, x0, params[[0, 2, 1]], settings, None)
     assert not np.array_equal(swapped.x[1], here.x[1])
     np.testing.assert_array_equal(swapped.x[0], here.x[0])
+
+
+def test_an_mpc_horizon_off_the_control_grid_is_one_error_naming_its_key(small_config):
+    from rwip.errors import ConfigError
+    from rwip.evaluation.mpc import mpc_spec
+
+    from .evaluation_sets import EVAL
+
+    with pytest.raises(ConfigError, match=r"evaluate\.mpc\.horizon.*multiple of ocp\.dt"):
+        mpc_spec(small_config([*EVAL, "evaluate.mpc.horizon=0.015"]))
+    assert mpc_spec(small_config([*EVAL, "evaluate.mpc.horizon=0.2"])).problem.n_steps == 20

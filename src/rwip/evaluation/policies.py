@@ -16,8 +16,8 @@ Built-in names (:mod:`rwip.policies.builtin`, with the current limit ``plant.i_m
     check of simulator vs OCP; see :mod:`rwip.policies.replay`).
 ``mpc``
     Receding-horizon OCP on each trajectory's true plant (``evaluate.mpc``), the
-    gold-standard reference; run on the first ``evaluate.mpc.n_traj`` trajectories.
-    Built here (it needs the OCP solver).
+    gold-standard reference; run on the first ``evaluate.mpc.n_traj`` trajectories, an
+    episode per Dask task (:mod:`rwip.evaluation.mpc`; :meth:`PolicyFactory.mpc_spec`).
 
 Any other name is a trained model: the folder ``Paths.model(name)`` loaded with
 :func:`rwip.policies.exported.load_policy` on the runtime ``evaluate.backend``
@@ -102,12 +102,6 @@ class PolicyFactory:
             self._mpc_spec = mpc_spec(self.cfg)
         return self._mpc_spec
 
-    def mpc_solver(self) -> Any:
-        """The MPC's OCP solver (``evaluate.mpc.horizon``), built once."""
-        from rwip.evaluation.mpc import mpc_solver
-
-        return mpc_solver(self.mpc_spec())
-
     def trained(self, name: str) -> Policy:
         """The trained model ``models/<name>`` as a policy."""
         if name not in self._loaded:
@@ -136,8 +130,7 @@ class PolicyFactory:
         return self._loaded[label]
 
     # ----------------------------------------------------------------- public
-    def build(self, name: str, test_set: TestSet, extra_path: str | None = None,
-              mpc_n: int | None = None) -> tuple[Policy, TestSet]:
+    def build(self, name: str, test_set: TestSet, extra_path: str | None = None) -> tuple[Policy, TestSet]:
         """The policy ``name`` for ``test_set`` and the trajectories it runs on.
 
         Parameters
@@ -147,23 +140,18 @@ class PolicyFactory:
         test_set : TestSet
         extra_path : str, optional
             Path of an extra policy.
-        mpc_n : int, optional
-            States run under ``mpc`` (default ``evaluate.mpc.n_traj``).
 
         Returns
         -------
         policy : Policy
         test_set : TestSet
-            ``test_set`` itself, or its first ``evaluate.mpc.n_traj`` rows for ``mpc``.
+            ``test_set`` itself.
         """
         if extra_path is not None:
             return self.extra(extra_path, name), test_set
         if name == "mpc":
-            from rwip.policies.mpc import MpcPolicy
-
-            n = self.cfg.evaluate.mpc.n_traj if mpc_n is None else mpc_n
-            sub = test_set.head(min(n, len(test_set)))
-            return MpcPolicy(self.mpc_solver(), sub.params, self.cfg.evaluate.mpc.recompute_every), sub
+            # One episode per task on the Dask workers: the stages call rwip.evaluation.mpc.
+            raise ValueError("mpc is run by rwip.evaluation.mpc.mpc_rollout(factory.mpc_spec(), …), not built here")
         if name in BUILTIN:
             # The OCP's currents only where they are replayed: a robustness group has none.
             u_ocp = test_set.u_ocp if name == "ocp_replay" else None
