@@ -246,7 +246,13 @@ def test_a_queued_learning_rate_sweep_reuses_the_data_stages(pipeline):
     lr = yaml.safe_load((pipeline / "params.yaml").read_text())["train"]["lr"]
     values = f"{lr * 2:g},{lr / 2:g}"
     sh(["dvc", "exp", "run", "--queue", "-S", "scale=quick", "-S", f"train.lr={values}"], pipeline)
-    sh(["dvc", "queue", "start", "-j", "1"], pipeline)
+    # The queue's worker outlives `dvc queue start` and inherits its output: through pipes,
+    # run() would wait until the experiments end (and time out on a loaded machine). A file
+    # lets the command return at once; the loop below does the waiting.
+    with open(pipeline.parent / "queue-start.log", "w") as out:
+        started = subprocess.run(["dvc", "queue", "start", "-j", "1"], cwd=pipeline, env=_env(pipeline), stdout=out,
+                                 stderr=subprocess.STDOUT, timeout=300)
+    assert started.returncode == 0, (pipeline.parent / "queue-start.log").read_text()[-4000:]
     deadline = time.time() + 2400
     while time.time() < deadline:
         status = sh(["dvc", "queue", "status"], pipeline).stdout
