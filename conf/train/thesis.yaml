@@ -59,8 +59,8 @@ jobs:                    # first n trajectories of each clean training set; aggr
   fnn_robust: {arch: fnn, nominal: 2000, perturbed: 7000, aggregate: false, max_epochs: null}
   # The robust NN (evaluate.roles.robust_nn), the thesis's LSTM on the same data: at most 12 epochs (65-160 s
   # each here), as its closed-loop validation success stays within 82-93 % from the first epoch on; of 20, the
-  # selection kept epoch 12, so 12 give the same weights in 60 % of the time (docs/training.md). Then one
-  # aggregation round on plants from the wider box above. That lifts it from 90.4 to 99.2 % of the
+  # selection kept epoch 12, so on the same data 12 give the same weights in 60 % of the time (docs/training.md). One
+  # aggregation round follows, on plants from the wider box above. It lifts the LSTM from 90.4 to 99.2 % of the
   # changed-parameter benchmark states, above the FNN at the box's heavy, soft corner and outside the box
   # (docs/training.md, "2026-12-18, night").
   lstm_robust: {arch: lstm, nominal: 2000, perturbed: 7000, aggregate: true, max_epochs: 12}
