@@ -3,8 +3,9 @@
     python scripts/diagnose_settling.py lstm_robust fnn_nominal models/other/policy.onnx
 
 Run in a project whose `params.yaml`, test sets and models are in place (after
-`dvc repro evaluate`). Each argument is a trained model name or any exported model
-path (as `evaluate.extra_policies` takes). For every test set it re-runs the closed
+`dvc repro evaluate`). Each argument is a policy name as `evaluate.policies` takes it
+(`mpc` included: its episodes run one after another here, exactly as the stage runs them
+on its workers) or any exported model path (as `evaluate.extra_policies` takes). For every test set it re-runs the closed
 loop exactly as the `evaluate` stage does and prints, over the criterion's final
 window, the settled fraction, the fraction failing by angle and by rate, and the
 median of the largest |θ| and |θ̇| (rad, rad/s), and the mean settling margin that
@@ -22,6 +23,7 @@ import yaml
 
 from rwip.config.schema import validate
 from rwip.criteria import settling_margin, window_ok, window_peaks
+from rwip.evaluation.mpc import mpc_rollout
 from rwip.evaluation.policies import PolicyFactory
 from rwip.evaluation.rollout import RolloutSettings, rollout
 from rwip.evaluation.run import load_sets
@@ -45,11 +47,18 @@ def main() -> None:
     sets = load_sets(cfg, paths)
     for name in args.policies:
         for set_name, test_set in sets.items():
-            if Path(name).exists():
-                policy, ts = factory.extra(name, Path(name).stem), test_set
+            if name == "mpc":
+                ts = test_set.head(min(cfg.evaluate.mpc.n_traj, len(test_set)))
+                x = mpc_rollout(factory.mpc_spec(), ts.x0, ts.params, settings)[0].x if len(ts) else None
             else:
-                policy, ts = factory.build(name, test_set)
-            x = rollout(policy, ts.x0, ts.params, settings, plant).x
+                if Path(name).exists():
+                    policy, ts = factory.extra(name, Path(name).stem), test_set
+                else:
+                    policy, ts = factory.build(name, test_set)
+                x = rollout(policy, ts.x0, ts.params, settings, plant).x
+            if x is None:
+                print(f"{name} on {set_name}: no episodes (evaluate.mpc.n_traj = 0)")
+                continue
             settled = window_ok(x, settings.dt, crit.window, crit.theta_max, crit.thetadot_max)
             theta, rate = window_peaks(x, settings.dt, crit.window)
             print(f"{name} on {set_name}: settled {settled.mean():.1%}, by angle {(theta > crit.theta_max).mean():.1%}, "

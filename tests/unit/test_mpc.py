@@ -211,4 +211,21 @@ def test_an_mpc_horizon_off_the_control_grid_is_one_error_naming_its_key(small_c
 
     with pytest.raises(ConfigError, match=r"evaluate\.mpc\.horizon.*multiple of ocp\.dt"):
         mpc_spec(small_config([*EVAL, "evaluate.mpc.horizon=0.015"]))
-    assert mpc_spec(small_config([*EVAL, "evaluate.mpc.horizon=0.2"])).problem.n_steps == 20
+    spec = mpc_spec(small_config([*EVAL, "evaluate.mpc.horizon=0.2"]))
+    assert spec.problem.n_steps == 20
+
+
+def test_mpc_rollout_refuses_no_episodes_or_a_plant_count_unlike_the_states(small_config):
+    """Checked before any solver is built, so a caller's empty set is one clear error."""
+    from rwip.evaluation import RolloutSettings
+    from rwip.evaluation.mpc import mpc_rollout, mpc_spec
+
+    from .evaluation_sets import EVAL
+
+    cfg = small_config([*EVAL, "evaluate.mpc.horizon=0.2"])
+    spec, settings = mpc_spec(cfg), RolloutSettings.from_config(cfg)
+    one_plant = PlantParams().to_vector()[None]
+    with pytest.raises(ValueError, match="got 0 states and 0 plants"):
+        mpc_rollout(spec, np.zeros((0, 6)), np.zeros((0, N_PARAMS)), settings)
+    with pytest.raises(ValueError, match="got 2 states and 1 plants"):
+        mpc_rollout(spec, np.zeros((2, 6)), one_plant, settings)

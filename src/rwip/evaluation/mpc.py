@@ -132,6 +132,9 @@ def mpc_rollout(spec: MpcSpec, x0: np.ndarray, params: np.ndarray, settings: Rol
 
     x0 = np.atleast_2d(np.asarray(x0, dtype=float))
     params = np.atleast_2d(np.asarray(params, dtype=float))
+    if len(x0) == 0 or len(x0) != len(params):
+        raise ValueError(f"mpc_rollout needs one plant per initial state and at least one episode: "
+                         f"got {len(x0)} states and {len(params)} plants")
     if client is not None:
         mpc_solver(spec).warm()  # compile the libraries here once, before any worker loads them
     parts: list[Any] = [None] * len(x0)
