@@ -4,12 +4,13 @@
 
 Run in a project whose `params.yaml`, test sets and models are in place (after
 `dvc repro evaluate`). Each argument is a policy name as `evaluate.policies` takes it
-(`mpc` included: its episodes run one after another here, exactly as the stage runs them
-on its workers) or any exported model path (as `evaluate.extra_policies` takes). For every test set it re-runs the closed
-loop exactly as the `evaluate` stage does and prints, over the criterion's final
-window, the settled fraction, the fraction failing by angle and by rate, and the
-median of the largest |θ| and |θ̇| (rad, rad/s), and the mean settling margin that
-`train.select.by=closed_loop` ranks epochs by (rwip.training.selection).
+(`mpc` included: its episodes run one after another here, each exactly as the stage runs
+it on a worker) or any exported model path (as `evaluate.extra_policies` takes). For
+every test set it re-runs the closed loop exactly as the `evaluate` stage does and
+prints, over the criterion's final window, the settled fraction, the fraction failing by
+angle and by rate, the median of the largest |θ| and |θ̇| (rad, rad/s), and the mean
+settling margin that `train.select.by=closed_loop` ranks epochs by
+(rwip.training.selection).
 """
 
 from __future__ import annotations

@@ -211,8 +211,7 @@ def test_an_mpc_horizon_off_the_control_grid_is_one_error_naming_its_key(small_c
 
     with pytest.raises(ConfigError, match=r"evaluate\.mpc\.horizon.*multiple of ocp\.dt"):
         mpc_spec(small_config([*EVAL, "evaluate.mpc.horizon=0.015"]))
-    spec = mpc_spec(small_config([*EVAL, "evaluate.mpc.horizon=0.2"]))
-    assert spec.problem.n_steps == 20
+    assert mpc_spec(small_config([*EVAL, "evaluate.mpc.horizon=0.2"])).problem.n_steps == 20
 
 
 def test_mpc_rollout_refuses_no_episodes_or_a_plant_count_unlike_the_states(small_config):
