@@ -22,7 +22,7 @@ from pathlib import Path
 
 import yaml
 
-from rwip.benchmarking import machine_line, update_section
+from rwip.benchmarking import AGGREGATION_HEADER, aggregation_cells, machine_line, update_section
 from rwip.config.load import compose_dict
 from rwip.training.concurrent import longest_first_makespan
 from rwip.workspace import copy_worktree
@@ -152,9 +152,7 @@ def main() -> None:
     aggregation = []
     for stage, m in stage_metrics.items():
         for name, r in (m.get("aggregation") or {}).items():
-            aggregation.append(f"| {stage} {name.replace('_', ' ')} | {r['rollouts']} | {r['labels']} | "
-                               f"{r['label_failures']} | {r['label_solve_s']:.0f} | {r['label_wall_s']:.0f} | "
-                               f"{r['finetune_s']:.0f} | {r['settled']:.1%} |")
+            aggregation.append(f"| {stage} {name.replace('_', ' ')} | {' | '.join(aggregation_cells(r))} |")
     if total is None or args.from_run:
         rows.append(f"| **sum of these stages** | **{sum(times.values()):.0f}** |"
                     + (f" **{projected:.0f}** |" if project else ""))
@@ -183,8 +181,8 @@ def main() -> None:
         *([concurrent, ""] if concurrent else []),
         *(["Closed-loop aggregation (in the train stages above; `train.aggregate`): the expert's label solves "
            "per round.", "",
-           "| round | rollouts | labels | failed | label solver time (s CPU) | label wall (s) | fine-tuning (s) | "
-           "rollouts settled by the round's model |", "|---|---|---|---|---|---|---|---|", *aggregation, ""]
+           f"| round | {' | '.join(AGGREGATION_HEADER)} |", "|---" * (len(AGGREGATION_HEADER) + 1) + "|",
+           *aggregation, ""]
           if aggregation else []),
         "Goal (issue 'pipeline'): the whole thesis-scale `dvc repro` in ≤ 60 min on this 2-core machine.",
     ])

@@ -28,3 +28,15 @@ def update_section(name: str, markdown: str, path: Path | None = None) -> Path:
     text = pattern.sub(lambda _: block, text) if pattern.search(text) else text.rstrip() + "\n\n" + block + "\n"
     path.write_text(text)
     return path
+
+
+#: Columns of :func:`aggregation_cells`, for a table's header.
+AGGREGATION_HEADER = ("rollouts", "labels", "failed", "label solver time (s CPU)", "label wall (s)", "fine-tuning (s)",
+                      "rollouts settled by the round's model")
+
+
+def aggregation_cells(r: dict) -> list[str]:
+    """One aggregation round's record (``rounds.json`` entry, or a train stage's
+    ``metrics["aggregation"]`` value) as table cells, in :data:`AGGREGATION_HEADER` order."""
+    return [str(r["rollouts"]), str(r["labels"]), str(r["label_failures"]), f"{r['label_solve_s']:.0f}",
+            f"{r['label_wall_s']:.0f}", f"{r['finetune_s']:.0f}", f"{r['settled']:.1%}"]
