@@ -148,6 +148,7 @@ train:
     candidates: null
     label_every: 20
     epochs: 6
+    weight: 1.0
     shard_size: 25
     seed: 7
     plants:

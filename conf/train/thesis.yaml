@@ -32,13 +32,19 @@ aggregate:               # closed-loop data aggregation (DAgger) of the jobs wit
                          # "2026-12-18, night" and "evening")
   label_every: 20        # control steps between expert labels along a rollout (0.2 s; ~0.1 s a label)
   epochs: 6              # fine-tuning epochs per round, kept by train.select like the first fit; of 10, the
-                         # wide round's selection kept epoch 6 (docs/training.md, "2026-12-18, night")
+                         # wide round's selection kept epoch 6 (docs/training.md, "2026-12-18, night"), and
+                         # of 12 from another first fit epoch 6 again ("2026-12-20")
+  weight: 1.0            # loss weight of a rollout's labelled steps against the data's (1: a rollout counts
+                         # like one OCP trajectory of its length); 4 is worse everywhere, the box's heavy,
+                         # soft corner 81.5 -> 64 % (docs/training.md, "2026-12-20"). Only the fine-tuning
+                         # depends on it: the round's shards are re-used at any weight
   shard_size: 25         # rollouts per Parquet shard / Dask task
   seed: 7
   plants:                # domain randomisation of the rollouts (independent of robustness.*). Wider than the
                          # training data's box (sampling.perturbation: mass [0, 0.3], springs [0.8, 1]):
                          # against that box, the LSTM's round lifts its box's heavy, soft corner 60.5 -> 77 %
-                         # and the random changed-parameter states 98.6 -> 99.2 % ("2026-12-18, night")
+                         # and the random changed-parameter states 98.6 -> 99.2 % ("2026-12-18, night");
+                         # the heavy, soft plants alone ([0.15, 0.45] x [0.7, 0.9]) are worse ("2026-12-20")
     mass_frac: [0.0, 0.45]
     spring_scale: [0.7, 1.0]
     friction_scale: ${sampling.perturbation.friction_scale}

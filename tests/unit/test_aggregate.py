@@ -257,6 +257,19 @@ def test_read_rounds_weights_the_labelled_steps(cfg, round_folder):
     assert set(np.unique(data.weights)) <= {0.0, float(every)}
     assert (data.weights[:, ::every] == every).all()
     assert data.weights.sum() == pytest.approx(6 * cfg.ocp.n_steps)  # a rollout weighs like a trajectory
+    heavier = read_rounds(folder, 1, every, weight=2.5)
+    np.testing.assert_array_equal(heavier.weights, 2.5 * data.weights)
+    np.testing.assert_array_equal(heavier.labels, data.labels)
+
+
+def test_the_loss_weight_leaves_the_rounds_shards_as_they_are(cfg):
+    """train.aggregate.weight only weighs the loss: the rollouts and labels (and so a
+    resumed round's shards) do not depend on it, so it stays out of the manifest."""
+    net = build_network(cfg, "fnn")
+    heavier = compose(SHORT + ["train.aggregate.weight=4"])
+    assert round_spec(heavier, "job", 1, net).manifest() == round_spec(cfg, "job", 1, net).manifest()
+    other = compose(SHORT + ["train.aggregate.label_every=10"])
+    assert round_spec(other, "job", 1, net).manifest() != round_spec(cfg, "job", 1, net).manifest()
 
 
 # ------------------------------------------------------------------ the weighted loss

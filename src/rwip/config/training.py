@@ -97,6 +97,8 @@ class AggregateSection(Section):
                                                      "settled of; null: label every rollout drawn")
     label_every: int = Field(ge=1, description="control steps between expert labels along a rollout")
     epochs: int = Field(ge=1, description="fine-tuning epochs after each round")
+    weight: float = Field(gt=0, le=100.0, description="loss weight of a rollout's labelled steps against the "
+                                                       "data's; 1: a rollout counts like an OCP trajectory of its length")
     shard_size: int = Field(ge=1, description="rollouts per Parquet shard (and per Dask task)")
     seed: int = Field(ge=0)
     plants: AggregatePlants

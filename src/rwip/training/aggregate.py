@@ -26,8 +26,9 @@ round k = 1 … ``train.aggregate.rounds``
 What a network learns from a rollout: a stateful LSTM runs over the whole visited
 sequence (its inputs are what it measured, the currents it applied when
 ``with_currents``), and the loss is taken at the labelled steps only, each weighted by
-``label_every`` so that a rollout counts like an OCP trajectory of the same length. A
-window network (FNN) learns the same labelled (state, current) pairs.
+``label_every`` · ``weight`` so that (with ``weight`` 1) a rollout counts like an OCP
+trajectory of the same length. A window network (FNN) learns the same labelled (state,
+current) pairs.
 
 Storage (``data/aggregate/<job>/``): ``round-<k>/`` a :class:`rwip.data.shards.ShardStore`
 (``steps/`` one row per visited step, :data:`STEP_COLUMNS`; ``meta/`` one row per
@@ -309,7 +310,7 @@ class RoundSpec:
         out = {"job": self.job, "round": self.round_k, "net": self.net,
                # An unset `candidates` leaves the manifests of the rounds written before it existed.
                "aggregate": {k: v for k, v in self.agg.items()
-                             if k not in ("rounds", "epochs") and not (k == "candidates" and v is None)},
+                             if k not in ("rounds", "epochs", "weight") and not (k == "candidates" and v is None)},
                "box": list(self.box), "problem": list(self.problem.key()), "solver": self.solver,
                "rollout": self.rollout}
         if self.expert_box is not None:
@@ -504,8 +505,12 @@ class AggregatedSet:
         return h.hexdigest()[:16]
 
 
-def read_rounds(folder: Path, rounds: int, every: int) -> AggregatedSet:
+def read_rounds(folder: Path, rounds: int, every: int, weight: float = 1.0) -> AggregatedSet:
     """Rounds 1 … ``rounds`` of ``data/aggregate/<job>`` as one :class:`AggregatedSet`.
+
+    A labelled step weighs ``every · weight`` (``train.aggregate.label_every``,
+    ``train.aggregate.weight``): with ``weight`` 1 a rollout counts like one OCP
+    trajectory of the same length.
 
     Raises
     ------
@@ -521,7 +526,7 @@ def read_rounds(folder: Path, rounds: int, every: int) -> AggregatedSet:
         applied = steps[["a1", "a2"]].to_numpy().reshape(r, n1, 2)[:, :-1]
         lab = steps[["u1", "u2"]].to_numpy().reshape(r, n1, 2)[:, :-1]
         ok = np.isfinite(lab).all(axis=2)
-        parts.append(AggregatedSet(obs, applied, np.where(ok[..., None], lab, 0.0), ok * float(every),
+        parts.append(AggregatedSet(obs, applied, np.where(ok[..., None], lab, 0.0), ok * (float(every) * weight),
                                    params_from_meta(meta)))
     if not parts:
         raise DataError(f"{folder}: no aggregation rounds")
@@ -623,7 +628,7 @@ def aggregate_and_finetune(cfg: Any, name: str, net: Any, first: Any, train_w: A
         spec = round_spec(cfg, name, k, net)
         info = run_round(spec, agg, cfg.sampling, nominal, cfg.plant.mass_holder_height, net, settings_roll, folder,
                          client, overwrite=cfg.shards.overwrite)
-        data = read_rounds(folder, k, agg.label_every)
+        data = read_rounds(folder, k, agg.label_every, agg.weight)
         if n_keep is not None:
             data = data.head_steps(n_keep)
         if stateful:
