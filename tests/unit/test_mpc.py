@@ -201,6 +201,11 @@ def test_mpc_episodes_on_two_workers_are_bitwise_those_run_here(small_config):
     swapped, _ = mpc_rollout(spec, x0, params[[0, 2, 1]], settings, None)
     assert not np.array_equal(swapped.x[1], here.x[1])
     np.testing.assert_array_equal(swapped.x[0], here.x[0])
+    # A certainty-equivalent MPC planned on the nominal plant: the same rollout where that
+    # is the true plant, another where the plant differs (the model is what it plans on).
+    wrong, _ = mpc_rollout(spec, x0, params, settings, None, model=np.repeat(params[:1], 3, axis=0))
+    np.testing.assert_array_equal(wrong.x[0], here.x[0])
+    assert not np.array_equal(wrong.x[2], here.x[2])
 
 
 def test_an_mpc_horizon_off_the_control_grid_is_one_error_naming_its_key(small_config):
@@ -228,3 +233,5 @@ def test_mpc_rollout_refuses_no_episodes_or_a_plant_count_unlike_the_states(smal
         mpc_rollout(spec, np.zeros((0, 6)), np.zeros((0, N_PARAMS)), settings)
     with pytest.raises(ValueError, match="got 2 states and 1 plants"):
         mpc_rollout(spec, np.zeros((2, 6)), one_plant, settings)
+    with pytest.raises(ValueError, match="one planning model per episode"):
+        mpc_rollout(spec, np.zeros((2, 6)), np.repeat(one_plant, 2, axis=0), settings, model=one_plant)

@@ -79,8 +79,8 @@ def mpc_solver(spec: MpcSpec) -> Any:
     return cached_solver(spec.problem, **spec.solver)
 
 
-def run_episode(spec: MpcSpec, x0: np.ndarray, params: np.ndarray,
-                settings: RolloutSettings) -> tuple[SimulationResult, dict[str, Any]]:
+def run_episode(spec: MpcSpec, x0: np.ndarray, params: np.ndarray, settings: RolloutSettings,
+                model: np.ndarray | None = None) -> tuple[SimulationResult, dict[str, Any]]:
     """One MPC episode (runs in a Dask worker, or here).
 
     Parameters
@@ -89,6 +89,8 @@ def run_episode(spec: MpcSpec, x0: np.ndarray, params: np.ndarray,
         rad and rad/s.
     params : ndarray, (N_PARAMS,)
         The episode's true plant.
+    model : ndarray, (N_PARAMS,), optional
+        The plant the MPC plans on; default ``params`` (the oracle that knows the plant).
 
     Returns
     -------
@@ -100,26 +102,31 @@ def run_episode(spec: MpcSpec, x0: np.ndarray, params: np.ndarray,
     from rwip.policies.mpc import MpcPolicy
 
     p = np.asarray(params, dtype=float)[None]
-    policy = MpcPolicy(mpc_solver(spec), p, spec.recompute_every)
+    planned = p if model is None else np.asarray(model, dtype=float)[None]
+    policy = MpcPolicy(mpc_solver(spec), planned, spec.recompute_every)
     result = rollout(policy, np.asarray(x0, dtype=float)[None], p, settings)
     return result, {"solve_times": list(policy.solve_times), "wall_times": list(policy.wall_times),
                     "n_failed": int(policy.n_failed)}
 
 
-def _indexed_episode(b: int, spec: MpcSpec, x0: np.ndarray, params: np.ndarray,
-                     settings: RolloutSettings) -> tuple[int, SimulationResult, dict[str, Any]]:
-    return (b, *run_episode(spec, x0, params, settings))
+def _indexed_episode(b: int, spec: MpcSpec, x0: np.ndarray, params: np.ndarray, settings: RolloutSettings,
+                     model: np.ndarray | None) -> tuple[int, SimulationResult, dict[str, Any]]:
+    return (b, *run_episode(spec, x0, params, settings, model))
 
 
 def mpc_rollout(spec: MpcSpec, x0: np.ndarray, params: np.ndarray, settings: RolloutSettings,
-                client: Any | None = None) -> tuple[SimulationResult, dict[str, Any]]:
+                client: Any | None = None, model: np.ndarray | None = None) -> tuple[SimulationResult, dict[str, Any]]:
     """Every MPC episode, on ``client``'s workers (here, one after another, without one).
 
     Parameters
     ----------
     x0 : ndarray, (B, 6)
     params : ndarray, (B, N_PARAMS)
+        The true plant of each episode.
     client : distributed.Client, optional
+    model : ndarray, (B, N_PARAMS), optional
+        The plant each episode's MPC plans on (a certainty-equivalent controller with a
+        wrong model); default ``params``.
 
     Returns
     -------
@@ -135,6 +142,11 @@ def mpc_rollout(spec: MpcSpec, x0: np.ndarray, params: np.ndarray, settings: Rol
     if len(x0) == 0 or len(x0) != len(params):
         raise ValueError(f"mpc_rollout needs one plant per initial state and at least one episode: "
                          f"got {len(x0)} states and {len(params)} plants")
+    if model is not None:
+        model = np.atleast_2d(np.asarray(model, dtype=float))
+        if model.shape != params.shape:
+            raise ValueError(f"mpc_rollout needs one planning model per episode: got {model.shape} for plants "
+                             f"of shape {params.shape}")
     if client is not None:
         mpc_solver(spec).warm()  # compile the libraries here once, before any worker loads them
     parts: list[Any] = [None] * len(x0)
@@ -143,8 +155,9 @@ def mpc_rollout(spec: MpcSpec, x0: np.ndarray, params: np.ndarray, settings: Rol
         parts[out[0]] = out[1:]
 
     run = uuid.uuid4().hex[:8]  # task keys unique per call: a client may serve several
-    map_tasks(_indexed_episode, ((f"mpc-{run}-{b}", (b, spec, x0[b], params[b], settings)) for b in range(len(x0))),
-              keep, client)
+    tasks = ((f"mpc-{run}-{b}", (b, spec, x0[b], params[b], settings, None if model is None else model[b]))
+             for b in range(len(x0)))
+    map_tasks(_indexed_episode, tasks, keep, client)
     results = [r for r, _ in parts]
     joined = SimulationResult(
         t=results[0].t, **{f: np.concatenate([getattr(r, f) for r in results]) for f in ("x", "u", "u_cmd",
