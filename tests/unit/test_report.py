@@ -353,6 +353,10 @@ def test_methods_name_the_expert_that_made_the_data_and_the_aggregation():
     assert "the stabilising expert, `ocp.terminal: lqr`" in default
     assert (f"**Closed-loop aggregation** (`train.aggregate`, `fnn_robust`, `lstm_robust`): {agg.rounds} round(s) of "
             f"{agg.rollouts} rollouts") in default and f"every {agg.label_every}th visited state" in default
+    assert "its labels weighted" not in default  # the default weight of 1 needs no words
+    heavier = methods_text(compose(["plant.source=config", "train.jobs.lstm_robust.aggregate=true",
+                                    "train.aggregate.weight=4"]))
+    assert "its labels weighted 4 × an OCP trajectory step" in heavier
     off = methods_text(compose(["plant.source=config", "train.jobs.fnn_robust.aggregate=false",
                                 "train.jobs.lstm_robust.aggregate=false"]))
     assert "**Closed-loop aggregation** (`train.aggregate`): off." in off

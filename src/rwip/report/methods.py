@@ -219,7 +219,9 @@ def _aggregation(cfg: Any) -> str:
             f"{pl.spring_scale[1]:g}, friction ×{pl.friction_scale[0]:g}..{pl.friction_scale[1]:g}, rest offsets "
             f"{pl.rest_offset[0]:g}..{pl.rest_offset[1]:g} rad, rate noise {pl.sensor_noise:g} rad/s, "
             f"{pl.delay_steps} period(s) of actuation delay; every {agg.label_every}th visited state labelled by "
-            f"the expert (the OCP above from that state on that plant), then {agg.epochs} fine-tuning epochs.")
+            f"the expert (the OCP above from that state on that plant)"
+            f"{'' if agg.weight == 1 else f', its labels weighted {agg.weight:g} × an OCP trajectory step'}, "
+            f"then {agg.epochs} fine-tuning epochs.")
 
 
 __all__ = ["ERRATA", "methods_text", "errata_text", "errata_values", "cost_definition"]
