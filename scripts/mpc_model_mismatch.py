@@ -15,7 +15,9 @@ drawn from `robustness.seed`) it runs `evaluate.mpc` twice on the cell's plant:
 
 It prints each one's success (the benchmark's criterion, `evaluate.success`), median cost
 and median time cut by the wheel-speed limit. The gap between the two is what plant
-knowledge is worth in that cell; a robust network sits between them. MPC episodes run one
+knowledge is worth in that cell, for a planner of that horizon. A robust network that
+infers the plant from its history can land between them, or above both where the
+horizon is too short (docs/evaluation.md, "Robustness benchmark"). MPC episodes run one
 per task on `parallel`'s Dask workers (rwip.evaluation.mpc). `--set KEY=VALUE` changes
 one dotted key of `params.yaml` for this run (the value read as YAML), e.g. a longer MPC
 horizon.
