@@ -18,9 +18,8 @@ and median time cut by the wheel-speed limit. The gap between the two is what pl
 knowledge is worth in that cell, for a planner of that horizon. A robust network that
 infers the plant from its history can land between them, or above both where the
 horizon is too short (docs/evaluation.md, "Robustness benchmark"). MPC episodes run one
-per task on `parallel`'s Dask workers (rwip.evaluation.mpc). `--set KEY=VALUE` changes
-one dotted key of `params.yaml` for this run (the value read as YAML), e.g. a longer MPC
-horizon.
+per task on `parallel`'s Dask workers (rwip.evaluation.mpc). `--set KEY=VALUE` is a Hydra
+override of `params.yaml` for this run, as a stage takes it (e.g. a longer MPC horizon).
 """
 
 from __future__ import annotations
@@ -29,12 +28,10 @@ import argparse
 from pathlib import Path
 
 import numpy as np
-import yaml
 
-from rwip.config import load_plant_params
-from rwip.config.schema import validate
+from rwip.config import compose, load_plant_params
 from rwip.evaluation.mpc import mpc_client, mpc_rollout, mpc_spec
-from rwip.evaluation.protocols import map_groups
+from rwip.evaluation.protocols import cells_named, map_groups
 from rwip.evaluation.rollout import RolloutSettings, score
 from rwip.paths import Paths
 
@@ -45,38 +42,28 @@ def main() -> None:
     ap.add_argument("-n", type=int, default=20, help="states per cell (the cell's first n)")
     ap.add_argument("--params", type=Path, default=Path("params.yaml"))
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="a dotted params.yaml key to change for this run (evaluate.mpc.horizon=2.0)")
+                    help="a Hydra override of params.yaml for this run (evaluate.mpc.horizon=2.0)")
     args = ap.parse_args()
-    values = yaml.safe_load(args.params.read_text())
-    for item in args.set:
-        key, sep, value = item.partition("=")
-        *parents, leaf = key.split(".")
-        node = values
-        for part in parents:
-            node = node.get(part) if isinstance(node, dict) else None
-        if not sep or not isinstance(node, dict) or leaf not in node:
-            raise SystemExit(f"--set {item!r}: expected KEY=VALUE with KEY a dotted key of {args.params}")
-        node[leaf] = yaml.safe_load(value)
-    cfg = validate(values)
     root = args.params.resolve().parent
+    cfg = compose(args.set, config_dir=root, config_name=args.params.stem)
     nominal = load_plant_params(cfg, Paths(root, root))
     groups = map_groups(cfg.robustness, cfg.sampling, nominal, cfg.plant.mass_holder_height)
     spec, settings = mpc_spec(cfg), RolloutSettings.from_config(cfg)
-    for prefix in args.cells:
-        cells = [g for g in groups if g.name.startswith(prefix)]
-        if not cells:
-            raise SystemExit(f"no map cell starts with {prefix!r} (cells: {', '.join(g.name for g in groups)})")
-        for cell in cells:
-            group = cell.head(min(args.n, len(cell)))
-            models = {"oracle": group.params, "nominal model": np.repeat(nominal.to_vector()[None], len(group), 0)}
-            print(f"{cell.name} ({len(group)} states):")
-            with mpc_client(cfg.parallel, len(group)) as client:
-                for label, model in models.items():
-                    result, timing = mpc_rollout(spec, group.x0, group.params, settings, client, model=model)
-                    sc = score(result, settings)
-                    print(f"  {label}: {int(sc['success'].sum())} / {len(group)} settled, median cost "
-                          f"{np.median(sc['cost']):.4g}, median speed-limit cut {np.median(sc['speed_limit_time']):.2f} s, "
-                          f"{timing['n_failed']} of {timing['n_solves']} solves failed")
+    try:
+        cells = [cell for prefix in args.cells for cell in cells_named(groups, prefix)]
+    except ValueError as exc:
+        raise SystemExit(str(exc)) from None
+    for cell in cells:
+        group = cell.head(min(args.n, len(cell)))
+        models = {"oracle": group.params, "nominal model": np.repeat(nominal.to_vector()[None], len(group), 0)}
+        print(f"{cell.name} ({len(group)} states):")
+        with mpc_client(cfg.parallel, len(group)) as client:
+            for label, model in models.items():
+                result, timing = mpc_rollout(spec, group.x0, group.params, settings, client, model=model)
+                sc = score(result, settings)
+                print(f"  {label}: {int(sc['success'].sum())} / {len(group)} settled, median cost "
+                      f"{np.median(sc['cost']):.4g}, median speed-limit cut {np.median(sc['speed_limit_time']):.2f} s, "
+                      f"{timing['n_failed']} of {timing['n_solves']} solves failed")
 
 
 if __name__ == "__main__":

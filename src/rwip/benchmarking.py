@@ -37,6 +37,10 @@ AGGREGATION_HEADER = ("rollouts", "labels", "failed", "label solver time (s CPU)
 
 def aggregation_cells(r: dict) -> list[str]:
     """One aggregation round's record (``rounds.json`` entry, or a train stage's
-    ``metrics["aggregation"]`` value) as table cells, in :data:`AGGREGATION_HEADER` order."""
-    return [str(r["rollouts"]), str(r["labels"]), str(r["label_failures"]), f"{r['label_solve_s']:.0f}",
-            f"{r['label_wall_s']:.0f}", f"{r['finetune_s']:.0f}", f"{r['settled']:.1%}"]
+    ``metrics["aggregation"]`` value) as table cells, in :data:`AGGREGATION_HEADER` order.
+    A round whose labels were all resumed from earlier shards solved nothing: its label
+    cells say so instead of showing 0 s."""
+    reused = r.get("shards_resumed", 0) > 0 and r["label_solve_s"] == 0
+    solve, wall = ("0 (shards re-used)", "0") if reused else (f"{r['label_solve_s']:.0f}", f"{r['label_wall_s']:.0f}")
+    return [str(r["rollouts"]), str(r["labels"]), str(r["label_failures"]), solve, wall, f"{r['finetune_s']:.0f}",
+            f"{r['settled']:.1%}"]

@@ -77,6 +77,21 @@ def test_committed_params_yaml_is_the_composition_of_conf():
     assert committed == compose_dict([]), "params.yaml is stale: regenerate with `python -m rwip.config > params.yaml`"
 
 
+def test_a_projects_params_yaml_composes_with_overrides_as_a_stage_run_by_hand_sees_it(tmp_path):
+    """compose(config_dir=<project>, config_name="params"): what `--config-dir . --config-name
+    params` gives a stage (the scripts use it): the file's values, the override applied."""
+    from hydra.errors import ConfigCompositionException
+
+    values = compose_dict(["scale=quick"])  # a params.yaml unlike the committed one
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(values, sort_keys=False))
+    got = compose_dict(["evaluate.mpc.horizon=2.0"], config_dir=tmp_path, config_name="params")
+    assert got["evaluate"]["mpc"]["horizon"] == 2.0
+    got["evaluate"]["mpc"]["horizon"] = values["evaluate"]["mpc"]["horizon"]
+    assert got == values
+    with pytest.raises(ConfigCompositionException, match="evaluate.mpc.horizn"):
+        compose_dict(["evaluate.mpc.horizn=2.0"], config_dir=tmp_path, config_name="params")
+
+
 def test_quick_scale_changes_counts_only():
     thesis, quick = compose_dict([]), compose_dict(["scale=quick"])
     assert quick["sampling"]["sets"]["nominal"]["n"] < thesis["sampling"]["sets"]["nominal"]["n"]

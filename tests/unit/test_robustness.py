@@ -13,7 +13,7 @@ from rwip.config.load import compose
 from rwip.data.shards import ShardStore
 from rwip.evaluation.ceiling import ceiling_spec, select_states, solve_ceiling, solve_ceiling_shard
 from rwip.evaluation.policies import PolicyFactory
-from rwip.evaluation.protocols import StateGroup, all_groups, map_groups, random_groups
+from rwip.evaluation.protocols import StateGroup, all_groups, cells_named, map_groups, random_groups
 from rwip.evaluation.robustness import RobustnessInputs, attach_ceiling, run_policies, run_robustness
 from rwip.evaluation.rollout import RolloutSettings, rollout, score
 from rwip.evaluation.stats import mcnemar_exact
@@ -102,6 +102,19 @@ def test_map_has_the_same_states_in_every_cell_and_marks_the_training_box(nomina
     # The added mass is a rigid body at the holder: m_p, l_p and I_p move together.
     expected = nominal.perturbed(0.6, 1.0, 1.0, cfg.plant.mass_holder_height).to_vector()
     np.testing.assert_allclose(heavy.params[0], expected)
+
+
+def test_cells_are_found_by_a_prefix_of_their_label_and_a_wrong_one_lists_them(nominal):
+    cfg = _cfg(*SMALL_MAP)
+    groups = all_groups(cfg, nominal)
+    corner = cells_named(groups, "m0.30_k0.80")
+    assert [c.name for c in corner] == ["m0.30_k0.80_b1.00_o0.000"] and corner[0].cell["mass_frac"] == 0.3
+    heavy = cells_named(groups, "m0.60")
+    assert {c.cell["spring_scale"] for c in heavy} == {1.0, 0.8, 0.6} and all(c.protocol == "map" for c in heavy)
+    with pytest.raises(ValueError, match=r"no map cell starts with 'm9'.*m0\.00_k1\.00"):
+        cells_named(groups, "m9")
+    with pytest.raises(ValueError):
+        cells_named(groups, "perturbed")  # a random set is not a map cell
 
 
 # ----------------------------------------------------------- oracle baselines

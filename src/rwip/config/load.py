@@ -13,19 +13,24 @@ from rwip.paths import Paths, conf_dir
 from rwip.plant.params import PlantParams
 
 
-def compose_dict(overrides: Sequence[str] = (), config_dir: Path | None = None) -> dict[str, Any]:
-    """Compose ``conf/config.yaml`` with Hydra overrides into a plain dict."""
+def compose_dict(overrides: Sequence[str] = (), config_dir: Path | None = None,
+                 config_name: str = "config") -> dict[str, Any]:
+    """Compose ``conf/config.yaml`` with Hydra overrides into a plain dict.
+
+    ``config_dir=<project>, config_name="params"`` composes a project's ``params.yaml``
+    instead, as a stage run by hand (``--config-dir . --config-name params``) does.
+    """
     from hydra import compose as hydra_compose, initialize_config_dir
     from omegaconf import OmegaConf
 
-    with initialize_config_dir(config_dir=str(config_dir or conf_dir()), version_base=None):
-        cfg = hydra_compose(config_name="config", overrides=list(overrides))
+    with initialize_config_dir(config_dir=str(Path(config_dir or conf_dir()).resolve()), version_base=None):
+        cfg = hydra_compose(config_name=config_name, overrides=list(overrides))
     return OmegaConf.to_container(cfg, resolve=True)  # type: ignore[return-value]
 
 
-def compose(overrides: Sequence[str] = (), config_dir: Path | None = None) -> RwipConfig:
+def compose(overrides: Sequence[str] = (), config_dir: Path | None = None, config_name: str = "config") -> RwipConfig:
     """Compose and validate; what a stage sees for the same overrides."""
-    return validate(compose_dict(overrides, config_dir))
+    return validate(compose_dict(overrides, config_dir, config_name))
 
 
 def write_params(path: Path, overrides: Sequence[str] = ()) -> None:

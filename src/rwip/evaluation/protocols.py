@@ -211,6 +211,21 @@ def map_groups(robustness: Any, sampling: Any, nominal: PlantParams, holder_heig
     return groups
 
 
+def cells_named(groups: list[StateGroup], prefix: str) -> list[StateGroup]:
+    """The map cells whose label starts with ``prefix`` (``m0.30_k0.80``).
+
+    Raises
+    ------
+    ValueError
+        No cell does (the message lists the cells).
+    """
+    found = [g for g in groups if g.protocol == "map" and g.name.startswith(prefix)]
+    if not found:
+        raise ValueError(f"no map cell starts with {prefix!r} (cells: "
+                         f"{', '.join(g.name for g in groups if g.protocol == 'map')})")
+    return found
+
+
 def all_groups(cfg: Any, nominal: PlantParams) -> list[StateGroup]:
     """Every group of both protocols for a validated configuration."""
     rb, sampling, h = cfg.robustness, cfg.sampling, cfg.plant.mass_holder_height
@@ -218,4 +233,4 @@ def all_groups(cfg: Any, nominal: PlantParams) -> list[StateGroup]:
 
 
 __all__ = ["StateGroup", "KEY_COLUMNS", "PLANT_COLUMNS", "initial_states", "in_training_box", "random_groups",
-           "map_groups", "map_cells", "cell_label", "all_groups"]
+           "map_groups", "map_cells", "cell_label", "cells_named", "all_groups"]
